@@ -1,0 +1,10 @@
+"""The `toolkit` command line: a thin typer layer over the pipelines."""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+                  help="Declared rule engines, prompts and rewards for LLM drone deconfliction.")
+
+from toolkit.cli import rules  # noqa: E402,F401  (registers commands)

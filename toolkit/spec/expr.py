@@ -1,0 +1,221 @@
+"""The condition language of rule specs: a typed, whitelisted subset of Python expressions.
+
+A condition is parsed with `ast` and checked against what the spec declares (parameters,
+features, observation fields, a few builtins); anything else is rejected at load time with
+the offending text. toolkit.rules.codegen compiles the checked tree.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from dataclasses import dataclass, field
+from toolkit.spec.observation import INTRUDER_FIELDS, OWNSHIP_FIELDS, Intruder, Ownship
+
+NUM, BOOL, STR, INTRUDER, INTRUDERS = "number", "bool", "string", "intruder", "intruders"
+MAX_INTRUDERS = 2
+
+
+def _field_types(model) -> dict[str, str]:
+    out = {}
+    for name, info in model.model_fields.items():
+        ann = str(info.annotation)
+        out[name] = BOOL if info.annotation is bool else NUM if ("float" in ann or "int" in ann) else STR
+    return out
+
+
+OWNSHIP_TYPES = _field_types(Ownship)
+INTRUDER_TYPES = _field_types(Intruder)
+assert set(OWNSHIP_TYPES) == set(OWNSHIP_FIELDS) and set(INTRUDER_TYPES) == set(INTRUDER_FIELDS)
+
+BUILTINS = {
+    "any": "any(<condition> for i in intruders): some present intruder satisfies it",
+    "all": "all(<condition> for i in intruders): every present intruder satisfies it (true if none)",
+    "len": "len(intruders): how many intruders are present (0, 1 or 2)",
+    "min": "min(a, b, ...)", "max": "max(a, b, ...)", "abs": "abs(x)",
+    "known": "known(x): x is not missing (an absent intruder, a null time to collision)",
+    "coin": "coin(id_a, id_b): a seeded fair coin on the unordered pair; coin(a, b) == not coin(b, a)",
+}
+CMP = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
+ARITH = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
+
+
+class ExprError(ValueError):
+    """A condition problem; `text` is the offending fragment."""
+
+    def __init__(self, message: str, text: str = ""):
+        self.text = text
+        super().__init__(f"{message}: {text!r}" if text else message)
+
+
+@dataclass
+class Scope:
+    """What a condition may name: parameters (numbers), features (typed), and `action` in overrides."""
+
+    parameters: dict[str, float]
+    features: dict[str, str] = field(default_factory=dict)
+    extra: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class Expr:
+    """A checked condition or feature expression."""
+
+    text: str
+    tree: ast.expr
+    type: str
+    names: set[str]
+
+
+def parse(text: str, scope: Scope, want: str | None = None) -> Expr:
+    text = re.sub(r"\s*\n\s*", " ", str(text)).strip()  # YAML folded blocks keep newlines
+    try:
+        tree = ast.parse(text, mode="eval").body
+    except SyntaxError as exc:
+        raise ExprError(f"syntax error ({exc.msg})", text) from None
+    checker = _Checker(scope, text)
+    typ = checker.type_of(tree, {})
+    if want and typ != want:
+        raise ExprError(f"expected a {want} expression, got a {typ}", text)
+    return Expr(text, tree, typ, checker.names)
+
+
+def segment(text: str, node: ast.AST) -> str:
+    return ast.get_source_segment(text, node) or ast.unparse(node)
+
+
+class _Checker:
+    def __init__(self, scope: Scope, text: str):
+        self.scope, self.text, self.names = scope, text, set()
+
+    def fail(self, message: str, node: ast.AST):
+        raise ExprError(message, segment(self.text, node))
+
+    def type_of(self, node: ast.AST, local: dict[str, str]) -> str:
+        t = self._type(node, local)
+        node._type = t  # type: ignore[attr-defined]
+        return t
+
+    def _type(self, node, local):
+        if isinstance(node, ast.Constant):
+            if isinstance(node.value, bool):
+                return BOOL
+            if isinstance(node.value, (int, float)):
+                return NUM
+            if isinstance(node.value, str):
+                return STR
+            self.fail("only numbers, strings, true and false are allowed as constants", node)
+        if isinstance(node, ast.Name):
+            n = node.id
+            if n in local:
+                return local[n]
+            if n == "ownship":
+                self.fail("use a field of the ownship, e.g. ownship.speed_mps", node)
+            if n == "intruders":
+                return INTRUDERS
+            if n in ("true", "false"):
+                return BOOL
+            for table, typ in ((self.scope.features, None), (self.scope.extra, None)):
+                if n in table:
+                    self.names.add(n)
+                    return table[n]
+            if n in self.scope.parameters:
+                self.names.add(n)
+                return NUM
+            self.fail("undefined name (not a parameter, feature or observation field)", node)
+        if isinstance(node, ast.Attribute):
+            base = node.value
+            if isinstance(base, ast.Name) and base.id == "ownship":
+                if node.attr not in OWNSHIP_TYPES:
+                    self.fail(f"ownship has no field {node.attr!r}", node)
+                return OWNSHIP_TYPES[node.attr]
+            if self.type_of(base, local) == INTRUDER:
+                if node.attr not in INTRUDER_TYPES:
+                    self.fail(f"an intruder has no field {node.attr!r}", node)
+                return INTRUDER_TYPES[node.attr]
+            self.fail("attributes are allowed only on ownship and intruders", node)
+        if isinstance(node, ast.Subscript):
+            if not (isinstance(node.value, ast.Name) and node.value.id == "intruders"):
+                self.fail("only intruders[0] and intruders[1] can be indexed", node)
+            idx = node.slice
+            if not (isinstance(idx, ast.Constant) and type(idx.value) is int and 0 <= idx.value < MAX_INTRUDERS):
+                self.fail("intruder index must be 0 or 1", node)
+            return INTRUDER
+        if isinstance(node, ast.BoolOp):
+            for v in node.values:
+                if self.type_of(v, local) != BOOL:
+                    self.fail("and/or need conditions on both sides", v)
+            return BOOL
+        if isinstance(node, ast.UnaryOp):
+            t = self.type_of(node.operand, local)
+            if isinstance(node.op, ast.Not):
+                if t != BOOL:
+                    self.fail("'not' needs a condition", node)
+                return BOOL
+            if isinstance(node.op, (ast.USub, ast.UAdd)) and t == NUM:
+                return NUM
+            self.fail("unsupported unary operator", node)
+        if isinstance(node, ast.BinOp):
+            if type(node.op) not in ARITH:
+                self.fail("only + - * / are allowed", node)
+            if self.type_of(node.left, local) != NUM or self.type_of(node.right, local) != NUM:
+                self.fail("arithmetic needs numbers", node)
+            return NUM
+        if isinstance(node, ast.Compare):
+            if any(type(op) not in CMP for op in node.ops):
+                self.fail("only < <= > >= == != comparisons are allowed", node)
+            types = [self.type_of(x, local) for x in (node.left, *node.comparators)]
+            if any(t not in (NUM, STR, BOOL) for t in types) or len(set(types)) != 1:
+                self.fail("comparison needs two numbers, two strings or two conditions", node)
+            if types[0] != NUM and any(type(op) not in (ast.Eq, ast.NotEq) for op in node.ops):
+                self.fail("strings and conditions compare only with == and !=", node)
+            return BOOL
+        if isinstance(node, ast.IfExp):
+            if self.type_of(node.test, local) != BOOL:
+                self.fail("'if' needs a condition", node.test)
+            a, b = self.type_of(node.body, local), self.type_of(node.orelse, local)
+            if a != b or a not in (NUM, BOOL):
+                self.fail("both branches of 'x if c else y' must be numbers or both conditions", node)
+            return a
+        if isinstance(node, ast.Call):
+            return self._call(node, local)
+        self.fail(f"{type(node).__name__} is not part of the condition language", node)
+
+    def _call(self, node: ast.Call, local):
+        fn = node.func.id if isinstance(node.func, ast.Name) else None
+        if fn not in BUILTINS:
+            self.fail(f"unknown function (allowed: {', '.join(BUILTINS)})", node)
+        if node.keywords:
+            self.fail("keyword arguments are not allowed", node)
+        args = node.args
+        if fn in ("any", "all"):
+            gen = args[0] if len(args) == 1 else None
+            if not isinstance(gen, ast.GeneratorExp) or len(gen.generators) != 1:
+                self.fail(f"write {fn}(<condition> for i in intruders)", node)
+            comp = gen.generators[0]
+            if not (isinstance(comp.target, ast.Name) and isinstance(comp.iter, ast.Name)
+                    and comp.iter.id == "intruders") or comp.is_async:
+                self.fail(f"write {fn}(<condition> for i in intruders)", node)
+            if local or comp.target.id in self.scope.parameters or comp.target.id in self.scope.features:
+                self.fail("the loop variable must be a fresh name, and loops cannot nest", node)
+            inner = {comp.target.id: INTRUDER}
+            for cond in comp.ifs:
+                if self.type_of(cond, inner) != BOOL:
+                    self.fail("the 'if' of a loop needs a condition", cond)
+            if self.type_of(gen.elt, inner) != BOOL:
+                self.fail(f"{fn}() needs a condition", gen.elt)
+            return BOOL
+        if fn == "len":
+            if len(args) != 1 or self.type_of(args[0], local) != INTRUDERS:
+                self.fail("write len(intruders)", node)
+            return NUM
+        types = [self.type_of(a, local) for a in args]
+        if fn == "coin":
+            if types != [STR, STR]:
+                self.fail("coin takes two ids, e.g. coin(ownship.id, intruders[0].id)", node)
+            return BOOL
+        if fn in ("abs", "known") and len(args) != 1 or fn in ("min", "max") and len(args) < 2:
+            self.fail(f"wrong number of arguments to {fn}()", node)
+        if any(t != NUM for t in types):
+            self.fail(f"{fn}() takes numbers", node)
+        return BOOL if fn == "known" else NUM

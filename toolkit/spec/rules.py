@@ -1,0 +1,150 @@
+"""The rule spec (rulespecs/*.yaml): parameters, features, ordered rules, overrides, examples.
+
+Loading validates the schema (pydantic) and then the semantics (names, types, ids,
+actions) with the line of every offending field, so a rule author sees
+`rulespecs/x.yaml:42: rules[3].when: undefined name ...: 'saf_distance_m'`.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from toolkit.spec.expr import BOOL, NUM, ExprError, Expr, Scope, parse
+from toolkit.spec.observation import ACTIONS, Observation
+from toolkit.spec.source import Source, SpecError, apply_overrides, read_yaml, validate
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Parameter(_Strict):
+    value: float
+    unit: str
+    description: str = ""
+    source: str = ""
+
+    @field_validator("value", mode="before")
+    @classmethod
+    def _numeric(cls, v):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError("must be a number")
+        return v
+
+
+class Feature(_Strict):
+    expr: str
+    description: str = ""
+
+
+class Rule(_Strict):
+    id: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_.-]*$")
+    when: str
+    then: str
+    description: str = ""
+
+
+class Example(_Strict):
+    name: str
+    given: dict[str, Any]
+    expect: str
+    rule: str | None = None
+
+
+class Examples(_Strict):
+    defaults: dict[str, dict[str, Any]] = Field(
+        default_factory=dict, description="'ownship' and 'intruder' fields merged into every case")
+    cases: list[Example] = Field(default_factory=list)
+
+
+class RuleSpec(_Strict):
+    name: str
+    description: str = ""
+    actions: list[str] = Field(default_factory=lambda: list(ACTIONS))
+    hit_policy: Literal["FIRST", "UNIQUE"] = "FIRST"
+    parameters: dict[str, Parameter] = Field(default_factory=dict)
+    features: dict[str, Feature | str] = Field(default_factory=dict)
+    rules: list[Rule] = Field(min_length=1)
+    overrides: list[Rule] = Field(default_factory=list)
+    examples: Examples = Field(default_factory=Examples)
+
+
+class CompiledSpec:
+    """A validated spec with its checked expressions, ready for an engine."""
+
+    def __init__(self, spec: RuleSpec, source: Source):
+        self.spec, self.source, self.file = spec, source, source.file
+        self.parameters = {k: p.value for k, p in spec.parameters.items()}
+        self.scope = Scope(self.parameters)
+        self.features: dict[str, Expr] = {}
+        for name, feat in spec.features.items():
+            text = feat if isinstance(feat, str) else feat.expr
+            loc = ("features", name) if isinstance(feat, str) else ("features", name, "expr")
+            if name in self.parameters or name in ("ownship", "intruders", "action"):
+                raise source.error(("features", name), f"feature name {name!r} shadows a parameter or builtin")
+            e = self._parse(text, loc, None)
+            if e.type not in (NUM, BOOL):
+                raise source.error(loc, f"a feature must be a number or a condition, got a {e.type}")
+            self.features[name] = e
+            self.scope.features[name] = e.type
+        self.rules = self._rules("rules", spec.rules)
+        self.override_scope = Scope(self.parameters, dict(self.scope.features), {"action": "string"})
+        self.overrides = self._rules("overrides", spec.overrides, self.override_scope)
+        ids = [r.id for r in spec.rules + spec.overrides]
+        for i, r in enumerate(spec.rules + spec.overrides):
+            if ids.index(r.id) != i:
+                sect, k = ("rules", i) if i < len(spec.rules) else ("overrides", i - len(spec.rules))
+                raise source.error((sect, k, "id"), f"duplicate rule id {r.id!r}")
+        self.examples = [self._example(i, ex) for i, ex in enumerate(spec.examples.cases)]
+
+    def _parse(self, text: str, loc, want, scope: Scope | None = None) -> Expr:
+        try:
+            return parse(text, scope or self.scope, want)
+        except ExprError as exc:
+            raise self.source.error(loc, str(exc)) from None
+
+    def _rules(self, section: str, rules: list[Rule], scope: Scope | None = None) -> list[tuple[Rule, Expr]]:
+        out = []
+        for i, r in enumerate(rules):
+            if r.then not in self.spec.actions:
+                raise self.source.error((section, i, "then"),
+                                        f"action {r.then!r} is not in the action set {self.spec.actions}")
+            out.append((r, self._parse(r.when, (section, i, "when"), BOOL, scope)))
+        return out
+
+    def _example(self, i: int, ex: Example) -> tuple[Example, Observation]:
+        defaults = self.spec.examples.defaults
+        given = copy.deepcopy(ex.given)
+        own = {**defaults.get("ownship", {}), **given.get("ownship", {})}
+        intr = [{**defaults.get("intruder", {}), **x} for x in given.get("intruders", [])]
+        loc = ("examples", "cases", i)
+        if ex.expect not in self.spec.actions:
+            raise self.source.error(loc + ("expect",), f"action {ex.expect!r} is not in the action set")
+        if ex.rule is not None and ex.rule not in {r.id for r in self.spec.rules + self.spec.overrides}:
+            raise self.source.error(loc + ("rule",), f"no rule with id {ex.rule!r}")
+        try:
+            obs = Observation.model_validate({"ownship": own, "intruders": intr})
+        except Exception as exc:  # pydantic ValidationError: name the first bad field
+            err = exc.errors()[0]  # type: ignore[attr-defined]
+            field = ".".join(str(x) for x in err["loc"])
+            raise self.source.error(loc + ("given",), f"{field}: {err['msg']}") from None
+        return ex, obs
+
+
+def load_rulespec(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> CompiledSpec:
+    """Read, override (`--set name=value` targets parameters first), validate and check a rule spec."""
+    source = read_yaml(path)
+    if overrides:
+        apply_overrides(source, overrides, section="parameters")
+    spec = validate(RuleSpec, source)
+    if not set(spec.actions) <= set(ACTIONS) and spec.actions:
+        unknown = sorted(set(spec.actions) - set(ACTIONS))
+        raise source.error(("actions",), f"unknown actions {unknown}; the simulator knows {list(ACTIONS)}")
+    return CompiledSpec(spec, source)
+
+
+__all__ = ["RuleSpec", "CompiledSpec", "load_rulespec", "SpecError"]

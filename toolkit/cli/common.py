@@ -22,6 +22,8 @@ def friendly(fn: Callable) -> Callable:
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
+        except typer.Exit:
+            raise
         except (SpecError, FileNotFoundError, ValueError, RuntimeError) as exc:
             if os.environ.get("TOOLKIT_DEBUG"):
                 raise

@@ -18,6 +18,7 @@ from toolkit.rules.analysis import SAMPLES, analyse, table_rows
 from toolkit.spec.observation import Observation, json_schema
 from toolkit.spec.source import SpecError, parse_overrides
 
+SHOW = 3  # counterexamples printed per kind of finding
 rules_app = typer.Typer(no_args_is_help=True, help="Validate, analyse, test and run rule specs.")
 app.add_typer(rules_app, name="rules")
 
@@ -62,10 +63,16 @@ def check(spec: Path, set_: Optional[list[str]] = Set, samples: int = typer.Opti
     typer.echo(f"{spec}: {len(engine.rule_ids)} rules, {len(engine.compiled.overrides)} overrides, "
                f"{len(result.atoms)} atomic predicates, {len(result.cells)} feasible cells "
                f"({result.witnesses_tried} witnesses), hit policy {engine.spec.hit_policy}")
+    shown: dict[str, int] = {}
     for f in result.findings:
-        typer.echo(f"{f.kind}: {f.message}")
-        if f.witness is not None:
-            typer.echo(f"  counterexample: {json.dumps(f.witness)}")
+        shown[f.kind] = shown.get(f.kind, 0) + 1
+        if shown[f.kind] <= SHOW:
+            typer.echo(f"{f.kind}: {f.message}")
+            if f.witness is not None:
+                typer.echo(f"  counterexample: {json.dumps(f.witness)}")
+    for kind, n in shown.items():
+        if n > SHOW:
+            typer.echo(f"... {n - SHOW} more {kind} findings (cells) not shown; `toolkit rules table` lists them all")
     if result.findings:
         raise typer.Exit(1)
     typer.echo("ok: complete, no gaps, no overlaps, every rule and override reachable")

@@ -208,8 +208,8 @@ def candidates(engine: Engine, rounds: int = 2) -> tuple[dict[str, list], dict[s
     trees = [e.tree for e in c.features.values()] + [e.tree for _, e in c.rules + c.overrides]
     own_f, intr_f = _fields(trees, c.features)
     base = _base(engine)
-    own = {f: {base["ownship"][f]} for f in own_f}
-    intr = {f: {base["intruders"][0][f]} for f in intr_f}
+    own = {f: {base["ownship"][f]} for f in sorted(own_f)}
+    intr = {f: {base["intruders"][0][f]} for f in sorted(intr_f)}
     comps = [(_difference(engine, a, b, s), _fields([a, b], c.features)) for a, b, s in _comparisons(engine)]
     rng = np.random.default_rng(0)
     for _ in range(rounds):

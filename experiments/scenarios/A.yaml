@@ -1,0 +1,15 @@
+# Closed-loop scenario A (Figure 3): 5 routes, 5 agents per route, random spawn times.
+# West merge with two feeders, the crossing corridor, and the north merge with both feeders.
+name: A
+description: Figure 3 scenario A, routes R1 R2 R5 R6 R7, 5 drones each
+agents: ../../rulespecs/agents.yaml
+airspace: frisco_airspace.yaml
+sim: sim.yaml
+routes:
+  pool: [R1, R2, R5, R6, R7]
+  count: {min: 5, max: 5}        # all of them
+traffic:
+  per_route: 5                   # Figure 3: "each of which hosts 5 agents"
+  config_mix: {X: 0.5, Y: 0.5}
+  spawn_window_s: {min: 0, max: 240}   # as frisco.yaml
+  min_headway_s: 20                    # as frisco.yaml: 13 slots per route

@@ -1,0 +1,15 @@
+# Closed-loop scenario B (Figure 3): 5 routes, 5 agents per route, random spawn times.
+# Three feeders into the west merge, the crossing corridor and one north-merge feeder.
+name: B
+description: Figure 3 scenario B, routes R1 R2 R3 R5 R6, 5 drones each
+agents: ../../rulespecs/agents.yaml
+airspace: frisco_airspace.yaml
+sim: sim.yaml
+routes:
+  pool: [R1, R2, R3, R5, R6]
+  count: {min: 5, max: 5}
+traffic:
+  per_route: 5                   # Figure 3
+  config_mix: {X: 0.5, Y: 0.5}
+  spawn_window_s: {min: 0, max: 240}
+  min_headway_s: 20

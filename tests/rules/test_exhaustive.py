@@ -1,0 +1,165 @@
+"""Every feasible cell of the shipped spec's predicate space, against an independent reference.
+
+The analysis enumerates the cells and gives a witness observation for each; here a
+hand-written Appendix A policy (written from the paper, not from the YAML) must agree
+with both engines on every witness, and the committed golden table must not drift.
+"""
+
+import csv
+import io
+from pathlib import Path
+
+import pytest
+import yaml
+
+from toolkit.rules import load_engine
+from toolkit.rules.analysis import analyse, table_rows
+from toolkit.rules.codegen import coin_value
+from toolkit.spec.observation import Observation
+
+GOLDEN = Path(__file__).parent / "golden" / "deconfliction_table.csv"
+SAFE, COLLISION, DT = 400.0, 150.0, 5.0
+
+
+def reference(obs: Observation, seed: int = 0) -> tuple[str, str]:
+    """Appendix A as the issue states it: (action before override, rule id)."""
+    o, intr = obs.ownship, obs.intruders
+    near = o.dist_to_next_wpt_m <= SAFE
+    threats = [i for i in intr if i.distance_m <= SAFE]
+    ahead = [i for i in threats if i.ahead]
+    if near:
+        if intr and intr[0].distance_m <= COLLISION:
+            c = intr[0]
+            if o.speed_mps > c.speed_mps:
+                return "accelerate", "near_collision_faster"
+            if o.speed_mps < c.speed_mps:
+                return "decelerate", "near_collision_slower"
+            if coin_value(seed, o.id, c.id):
+                return "accelerate", "near_collision_tie_go"
+            return "decelerate", "near_collision_tie_yield"
+        if any(i.same_route for i in ahead):
+            return "decelerate", "near_threat_ahead_same_route"
+        if ahead:
+            return "decelerate", "near_threat_ahead_other_route"
+        return "accelerate", "near_clear"
+    if not threats:
+        return ("accelerate", "far_clear_slow") if o.speed_mps < o.desired_speed_mps else ("hold", "far_clear_cruise")
+    if ahead:
+        return "decelerate", "far_threat_ahead"
+    return "accelerate", "far_threat_behind"
+
+
+def with_limit(obs: Observation, action: str) -> str:
+    o = obs.ownship
+    if action == "accelerate" and o.speed_mps + o.accel_mps2 * DT > o.max_speed_mps:
+        return "hold"
+    if action == "decelerate" and o.speed_mps - o.accel_mps2 * DT < o.min_speed_mps:
+        return "hold"
+    return action
+
+
+@pytest.fixture(scope="module")
+def shipped(default_spec_path=Path(__file__).resolve().parents[2] / "rulespecs" / "deconfliction.yaml"):
+    engine = load_engine(default_spec_path)
+    return engine, analyse(engine), default_spec_path
+
+
+def test_spec_is_complete_and_every_rule_reachable(shipped):
+    engine, result, _ = shipped
+    assert result.findings == []
+    assert {c.rule_id for c in result.cells} == set(engine.rule_ids)
+    assert {c.override_id for c in result.cells} == {None, "speed_limit"}
+    assert len(result.cells) > 500
+
+
+def test_every_cell_fires_the_expected_rule_in_both_engines(shipped):
+    engine, result, path = shipped
+    durable = load_engine(path, engine="durable")
+    witnesses = [Observation.model_validate(c.witness) for c in result.cells]
+    batch = engine.decide_batch(witnesses)
+    for cell, obs, b in zip(result.cells, witnesses, batch):
+        selected, rule = reference(obs)
+        d = engine.decide(obs)
+        assert (d.selected, d.rule_id) == (selected, rule) == (cell.selected, cell.rule_id), cell.witness
+        assert d.action == with_limit(obs, selected) == cell.action
+        assert b == d
+        assert durable.decide(obs) == d, cell.witness
+    assert durable.decide_batch(witnesses) == batch
+
+
+def test_override_holds_at_the_speed_limits(shipped):
+    engine, result, _ = shipped
+    limited = [c for c in result.cells if c.override_id == "speed_limit"]
+    assert {c.selected for c in limited} == {"accelerate", "decelerate"}
+    for c in limited:
+        o = c.witness["ownship"]
+        step = o["accel_mps2"] * DT
+        assert c.action == "hold"
+        assert (o["speed_mps"] + step > o["max_speed_mps"]) if c.selected == "accelerate" else \
+            (o["speed_mps"] - step < o["min_speed_mps"])
+
+
+def test_golden_decision_table(shipped):
+    engine, result, _ = shipped
+    header, rows = table_rows(engine, result)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    assert GOLDEN.read_text() == buf.getvalue(), "regenerate with: toolkit rules table rulespecs/deconfliction.yaml " \
+        "--format csv -o tests/rules/golden/deconfliction_table.csv (and review the diff)"
+
+
+SECOND = """
+name: ttc_unique
+description: a UNIQUE table with a time-to-collision feature, written by the tests
+hit_policy: UNIQUE
+parameters:
+  ttc_short_s: {value: 20, unit: s}
+  margin_mps: {value: 2, unit: m/s}
+features:
+  closing_soon: any(known(i.time_to_collision_s) and i.time_to_collision_s < ttc_short_s for i in intruders)
+  slow: ownship.speed_mps + margin_mps < ownship.desired_speed_mps
+rules:
+  - {id: brake, when: closing_soon, then: decelerate}
+  - {id: speed_up, when: not closing_soon and slow, then: accelerate}
+  - {id: keep, when: not closing_soon and not slow, then: hold}
+"""
+
+
+def test_second_spec_unique_with_ttc(tmp_path):
+    p = tmp_path / "ttc.yaml"
+    p.write_text(SECOND)
+    native, durable = load_engine(p), load_engine(p, engine="durable")
+    result = analyse(native, samples=20_000)
+    assert result.findings == []
+    assert {c.rule_id for c in result.cells} == {"brake", "speed_up", "keep"}
+    for cell in result.cells:
+        obs = Observation.model_validate(cell.witness)
+        ttcs = [i.time_to_collision_s for i in obs.intruders if i.time_to_collision_s is not None]
+        expect = "decelerate" if any(t < 20 for t in ttcs) else \
+            "accelerate" if obs.ownship.speed_mps + 2 < obs.ownship.desired_speed_mps else "hold"
+        assert native.decide(obs).action == expect == durable.decide(obs).action == cell.action
+    # a null time to collision (never meet) is in some witness, and counts as not closing
+    assert any(i.get("time_to_collision_s") is None for c in result.cells for i in c.witness["intruders"])
+
+
+def test_gap_is_reported_with_a_counterexample(tmp_path):
+    spec = yaml.safe_load(SECOND)
+    spec["rules"] = spec["rules"][:2]
+    p = tmp_path / "gap.yaml"
+    p.write_text(yaml.safe_dump(spec))
+    gaps = [f for f in analyse(load_engine(p), samples=5_000).findings if f.kind == "gap"]
+    assert gaps
+    o = Observation.model_validate(gaps[0].witness).ownship
+    assert o.speed_mps + 2 >= o.desired_speed_mps
+
+
+def test_masked_rule_is_reported(tmp_path):
+    spec = yaml.safe_load(SECOND)
+    spec["hit_policy"] = "FIRST"
+    spec["rules"].insert(1, {"id": "never", "when": "closing_soon and ownship.speed_mps >= 0", "then": "hold"})
+    p = tmp_path / "masked.yaml"
+    p.write_text(yaml.safe_dump(spec))
+    masked = [f for f in analyse(load_engine(p), samples=5_000).findings if f.kind == "masked"]
+    assert [f.message for f in masked] == ["rule 'never' never decides: masked by ['brake'] under FIRST"]

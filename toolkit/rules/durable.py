@@ -1,0 +1,651 @@
+"""The durable_rules backend: a compiled spec as a real durable_rules ruleset.
+
+`DurableEngine(compiled, seed)` has the interface of the native `Engine` (`decide`,
+`decide_batch`, `hits`, `rule_ids`, `parameters`, `spec`) and agrees with it on every
+observation with finite values. Each spec becomes one durable_rules ruleset:
+
+* Stage 1 (selection): one durable rule per spec rule, `pri` = its position (1, 2, ...),
+  each matching events with `_stage == 1`. A decision posts the observation as one event;
+  under FIRST the highest-priority matching rule fires and consumes the event, so no other
+  rule sees it (durable's own conflict resolution, not a Python loop).
+* Stage 2 (overrides): the stage-1 action posts a second event (the first one's fields plus
+  `action`, the selected action, and `_stage == 2`) back into the same ruleset, from inside
+  durable (forward chaining). Override rules have `pri` 1, 2, ... in spec order, and a
+  catch-all `no_override` rule with the lowest priority makes every stage-2 event handled.
+* UNIQUE and `hits`: the observation is asserted as a fact (every matching rule fires once,
+  in priority order), the firing rules are collected, and the fact is retracted.
+
+What durable evaluates (the event's conditions), and what is computed in Python first:
+
+* Every rule's and override's boolean structure (and/or/not, with `not` pushed into the
+  atoms), with boolean features inlined, `any`/`all` over intruders expanded over the two
+  intruder slots (`i0_present`, `i1_present`), and `x if c else y` split into cases.
+* Every comparison of numbers, strings and booleans, including `+ - *` arithmetic on event
+  fields (durable's `$add/$sub/$mul`, evaluated in C doubles, exactly like Python),
+  `len(intruders)` (the field `n_intruders`) and `known(x)` (the fields `<x>_known`).
+  Numeric features are inlined as arithmetic. Parameters are constants in the ruleset.
+* Precomputed in Python by the native scalar code generator (toolkit.rules.codegen), each as
+  one boolean event field `_p<n>` that durable tests: `coin(...)`, and any comparison that
+  uses `/`, `min`, `max` or `abs`, or has arithmetic on both sides (durable's left operand
+  must be a plain field). A comparison with arithmetic on one side and a constant on the
+  other puts the constant in an event field `_k<n>` instead.
+* Missing values (an absent intruder slot, a null time to collision, a NaN input) travel as
+  0.0 plus `<field>_known: false`: a comparison holds only if all its numeric fields are
+  known, and its negation holds if any is unknown or the flipped comparison holds, which
+  is the native NaN semantics (every comparison with NaN is false except `!=`, so
+  `not (x < 5)` with x missing is true). Missing intruder strings are '' and booleans false,
+  as in the native engine. Infinite inputs cannot be carried (JSON) and raise ValueError.
+
+The durable_rules 2.0.28 pitfalls are handled here, so callers never meet them:
+* every decision uses the engine's one session id (no growth towards the 1024-session limit
+  and its MemoryError/segfault), and posts events, which are consumed (facts, used only by
+  UNIQUE/`hits`, are retracted right after);
+* every event and fact carries a unique `id` (no MessageObservedException);
+* every engine gets its own Host and a unique ruleset name (spec hash + counter), and frees
+  the C ruleset when collected or closed;
+* actions take exactly one argument and record their result in Python, keyed by the event
+  id; the Host runs without its background dispatch threads (no timers are used), and if an
+  action still was not run by `post` it is dispatched here, so `post` returning None never
+  loses a decision;
+* the package is imported lazily, with a clear error where it is not installed (Python
+  3.13+ has no build of durable-rules 2.0.28).
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+import hashlib
+import itertools
+import json
+import math
+import threading
+from typing import Any, Sequence
+
+from toolkit.rules.codegen import MISSING, compile_scalar, scalar_inputs
+from toolkit.rules.engine import Decision, EngineError
+from toolkit.spec.expr import BOOL, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, STR, Expr, Scope
+from toolkit.spec.rules import CompiledSpec
+
+__all__ = ["DurableEngine", "DurableUnavailable"]
+
+
+class DurableUnavailable(ImportError):
+    """durable-rules is not installed (it builds on Python 3.11-3.12 only)."""
+
+
+_MODULES: dict[str, Any] = {}
+
+
+def _durable():
+    """The durable.engine module and the C extension, imported on first use."""
+    if not _MODULES:
+        try:
+            from durable import engine as durable_engine
+            import durable_rules_engine
+        except ImportError as exc:  # pragma: no cover - depends on the interpreter
+            raise DurableUnavailable(
+                "the durable backend needs durable-rules 2.0.28, which builds on Python 3.11-3.12 "
+                "only (pip install 'durable-rules==2.0.28'); use --engine native otherwise") from exc
+        _MODULES.update(engine=durable_engine, c=durable_rules_engine)
+    return _MODULES["engine"], _MODULES["c"]
+
+
+# ------------------------------------------------------------------------------------------
+# Boolean formulas in negation normal form, and their durable JSON
+# ------------------------------------------------------------------------------------------
+TRUE, FALSE = ("true",), ("false",)
+_DOP = {"<": "$lt", "<=": "$lte", ">": "$gt", ">=": "$gte", "!=": "$neq"}
+_FLIP = {"<": ">", "<=": ">=", ">": "<", ">=": "<=", "==": "==", "!=": "!="}   # a op b == b flip(op) a
+_NEG = {"<": ">=", "<=": ">", ">": "<=", ">=": "<", "==": "!=", "!=": "=="}    # for known operands
+_PYOP = {"<": lambda a, b: a < b, "<=": lambda a, b: a <= b, ">": lambda a, b: a > b,
+         ">=": lambda a, b: a >= b, "==": lambda a, b: a == b, "!=": lambda a, b: a != b}
+_AOP = {ast.Add: ("$add", lambda a, b: a + b), ast.Sub: ("$sub", lambda a, b: a - b),
+        ast.Mult: ("$mul", lambda a, b: a * b)}
+_CMPOPS = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
+
+
+def _and(*parts):
+    out = []
+    for p in parts:
+        if p == FALSE:
+            return FALSE
+        if p == TRUE:
+            continue
+        out.extend(x for x in (p[1] if p[0] == "and" else [p]) if x not in out)
+    return TRUE if not out else out[0] if len(out) == 1 else ("and", out)
+
+
+def _or(*parts):
+    out = []
+    for p in parts:
+        if p == TRUE:
+            return TRUE
+        if p == FALSE:
+            continue
+        out.extend(x for x in (p[1] if p[0] == "or" else [p]) if x not in out)
+    return FALSE if not out else out[0] if len(out) == 1 else ("or", out)
+
+
+def _test(field: str, op: str, rhs) -> tuple:
+    """An atomic durable test `field op rhs` (rhs: a constant or a durable operand)."""
+    return ("test", {field: rhs} if op == "==" else {_DOP[op]: {field: rhs}})
+
+
+def _flag(field: str, value: bool) -> tuple:
+    return _test(field, "==", value)
+
+
+def _to_json(f) -> dict:
+    if f[0] == "test":
+        return f[1]
+    if f[0] in ("and", "or"):
+        return {f"${f[0]}": [_to_json(x) for x in f[1]]}
+    raise AssertionError(f)  # TRUE/FALSE are simplified away by the callers
+
+
+class _Precompute(Exception):
+    """This subtree is beyond durable's DSL: compute it natively into a boolean field."""
+
+
+# ------------------------------------------------------------------------------------------
+# The translator: checked condition trees -> formulas over flattened event fields
+# ------------------------------------------------------------------------------------------
+class _Fields:
+    """The event's fields and how each is computed from (O, I) = codegen.scalar_inputs(obs)."""
+
+    def __init__(self):
+        self.specs: dict[str, tuple] = {}
+
+    def own(self, f: str) -> str:
+        name = f"ownship_{f}"
+        self.specs.setdefault(name, ("own", f, OWNSHIP_TYPES[f]))
+        return name
+
+    def intr(self, k: int, f: str) -> str:
+        name = f"i{k}_{f}"
+        self.specs.setdefault(name, ("intr", k, f, INTRUDER_TYPES[f]))
+        return name
+
+    def present(self, k: int) -> str:
+        name = f"i{k}_present"
+        self.specs.setdefault(name, ("present", k))
+        return name
+
+    def count(self) -> str:
+        self.specs.setdefault("n_intruders", ("count",))
+        return "n_intruders"
+
+    def known(self, field: str) -> str | None:
+        """The `<field>_known` flag of a numeric field (None for an always-known one)."""
+        spec = self.specs[field]
+        if spec[0] not in ("own", "intr"):
+            return None
+        name = f"{field}_known"
+        self.specs.setdefault(name, ("known", field))
+        return name
+
+    def const(self, value: float) -> str:
+        for name, spec in self.specs.items():
+            if spec[0] == "const" and spec[1] == value and math.copysign(1, spec[1]) == math.copysign(1, value):
+                return name
+        name = f"_k{sum(1 for s in self.specs.values() if s[0] == 'const')}"
+        self.specs[name] = ("const", value)
+        return name
+
+    def precomputed(self, key: str, fn, extra: dict) -> str:
+        for name, spec in self.specs.items():
+            if spec[0] == "pre" and spec[1] == key:
+                return name
+        name = f"_p{sum(1 for s in self.specs.values() if s[0] == 'pre')}"
+        self.specs[name] = ("pre", key, fn, extra)
+        return name
+
+
+class _Translator:
+    """Checked trees of one scope -> NNF formulas whose atoms are durable tests."""
+
+    def __init__(self, compiled: CompiledSpec, scope: Scope, fields: _Fields, seed: int):
+        self.compiled, self.scope, self.fields, self.seed = compiled, scope, fields, seed
+        self.precomputed: list[str] = []  # texts of what Python computes, for documentation
+
+    # -- booleans ---------------------------------------------------------------------------
+    def cond(self, node: ast.AST, pol: bool, env: dict[str, int]):
+        """Formula true exactly when `node` (a condition) evaluates to `pol` natively."""
+        if isinstance(node, ast.BoolOp):
+            parts = [self.cond(v, pol, env) for v in node.values]
+            return (_and if isinstance(node.op, ast.And) == pol else _or)(*parts)
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
+            return self.cond(node.operand, not pol, env)
+        if isinstance(node, ast.Constant):
+            return TRUE if bool(node.value) == pol else FALSE
+        if isinstance(node, ast.Name):
+            if node.id in ("true", "false"):
+                return TRUE if (node.id == "true") == pol else FALSE
+            if node.id in self.scope.features:
+                return self.cond(self.compiled.features[node.id].tree, pol, {})
+            raise AssertionError(f"unexpected boolean name {node.id!r}")
+        if isinstance(node, ast.Attribute):
+            return _flag(self.leaf(node, env), pol)
+        if isinstance(node, ast.IfExp):
+            t, f = self.cond(node.test, True, env), self.cond(node.test, False, env)
+            return _or(_and(t, self.cond(node.body, pol, env)), _and(f, self.cond(node.orelse, pol, env)))
+        if isinstance(node, ast.Compare):
+            left, pairs = node.left, []
+            for op, right in zip(node.ops, node.comparators):
+                pairs.append(self.compare(left, _CMPOPS[type(op)], right, pol, env))
+                left = right
+            return _and(*pairs) if pol else _or(*pairs)
+        if isinstance(node, ast.Call):
+            return self.call(node, pol, env)
+        raise AssertionError(f"unexpected condition node {ast.dump(node)}")
+
+    def call(self, node: ast.Call, pol: bool, env):
+        fn = node.func.id
+        if fn in ("any", "all"):
+            gen = node.args[0]
+            var, ifs = gen.generators[0].target.id, gen.generators[0].ifs
+            terms = []
+            for k in range(MAX_INTRUDERS):
+                inner = {**env, var: k}
+                present = _flag(self.fields.present(k), True)
+                absent = _flag(self.fields.present(k), False)
+                if fn == "any":  # any holds: some present slot passes the ifs and the element
+                    terms.append(_and(present, *[self.cond(c, True, inner) for c in ifs], self.cond(gen.elt, True, inner))
+                                 if pol else
+                                 _or(absent, *[self.cond(c, False, inner) for c in ifs], self.cond(gen.elt, False, inner)))
+                else:  # all holds: every present slot that passes the ifs passes the element
+                    terms.append(_or(absent, *[self.cond(c, False, inner) for c in ifs], self.cond(gen.elt, True, inner))
+                                 if pol else
+                                 _and(present, *[self.cond(c, True, inner) for c in ifs], self.cond(gen.elt, False, inner)))
+            return (_or if (fn == "any") == pol else _and)(*terms)
+        if fn == "known":
+            try:
+                cases = self.num(node.args[0], env)
+            except _Precompute:
+                return self.precompute(node, pol, env)
+            out = []
+            for guard, _, leaves in cases:
+                flags = [self.fields.known(x) for x in sorted(leaves)]
+                flags = [x for x in flags if x]
+                ok = _and(*[_flag(x, True) for x in flags]) if pol else _or(*[_flag(x, False) for x in flags])
+                out.append(_and(guard, ok))
+            return _or(*out)
+        # coin(...) and anything else boolean that durable cannot compute
+        return self.precompute(node, pol, env)
+
+    # -- comparisons ------------------------------------------------------------------------
+    def compare(self, left, op: str, right, pol: bool, env):
+        t = left._type  # type: ignore[attr-defined]  (set by the checker; both sides agree)
+        if op == "!=":  # native `a != b` is `not (a == b)`, also with NaN
+            op, pol = "==", not pol
+        if t == BOOL:
+            a, na = self.cond(left, True, env), self.cond(left, False, env)
+            b, nb = self.cond(right, True, env), self.cond(right, False, env)
+            return _or(_and(a, b), _and(na, nb)) if pol else _or(_and(a, nb), _and(na, b))
+        if t == STR:
+            lo, ro = self.string(left, env), self.string(right, env)
+            return self.core(lo, op if pol else _NEG[op], ro, known=True)
+        try:
+            lcases, rcases = self.num(left, env), self.num(right, env)
+            out = []
+            for (gl, lo, ll), (gr, ro, lr) in itertools.product(lcases, rcases):
+                flags = [x for x in (self.fields.known(f) for f in sorted(ll | lr)) if x]
+                if pol:
+                    body = _and(*[_flag(x, True) for x in flags], self.core(lo, op, ro))
+                else:
+                    body = _or(*[_flag(x, False) for x in flags], self.core(lo, _NEG[op], ro))
+                out.append(_and(gl, gr, body))
+            return _or(*out)
+        except _Precompute:
+            tree = ast.Compare(left=left, ops=[{v: k for k, v in _CMPOPS.items()}[op]()], comparators=[right])
+            return self.precompute(tree, pol, env)
+
+    def core(self, lo, op: str, ro, known: bool = True):
+        """`lo op ro` on known operands: a folded constant or one durable test."""
+        if lo[0] == "c" and ro[0] == "c":
+            return TRUE if _PYOP[op](lo[1], ro[1]) else FALSE
+        if lo[0] != "f" and ro[0] == "f":
+            lo, op, ro = ro, _FLIP[op], lo
+        if lo[0] != "f":
+            if ro[0] == "c":  # arithmetic vs constant: the constant becomes a field
+                lo, op, ro = ("f", self.fields.const(ro[1])), _FLIP[op], lo
+            elif lo[0] == "c":
+                lo = ("f", self.fields.const(lo[1]))
+            else:
+                raise _Precompute
+        return _test(lo[1], op, self.operand(ro))
+
+    def operand(self, o):
+        if o[0] == "c":
+            return o[1]
+        if o[0] == "f":
+            return {"$m": o[1]}
+        return {o[1]: {"$l": self.operand(o[2]), "$r": self.operand(o[3])}}
+
+    def string(self, node, env):
+        if isinstance(node, ast.Constant):
+            return ("c", node.value)
+        if isinstance(node, ast.Name):
+            if node.id == "action" and "action" in self.scope.extra:
+                return ("f", "action")
+            raise AssertionError(f"unexpected string name {node.id!r}")
+        return ("f", self.leaf(node, env))
+
+    # -- numbers ----------------------------------------------------------------------------
+    def num(self, node, env) -> list[tuple[Any, tuple, frozenset]]:
+        """Cases (guard, operand, numeric fields read) of a number; the guards partition."""
+        one = lambda o, leaves=frozenset(): [(TRUE, o, leaves)]  # noqa: E731
+        if isinstance(node, ast.Constant):
+            return one(("c", float(node.value)))
+        if isinstance(node, ast.Name):
+            if node.id in self.scope.parameters and node.id not in self.scope.features:
+                return one(("c", float(self.scope.parameters[node.id])))
+            if node.id in self.scope.features:
+                return self.num(self.compiled.features[node.id].tree, {})
+            raise AssertionError(f"unexpected numeric name {node.id!r}")
+        if isinstance(node, ast.Attribute):
+            f = self.leaf(node, env)
+            return one(("f", f), frozenset([f]))
+        if isinstance(node, ast.UnaryOp):
+            cases = self.num(node.operand, env)
+            if isinstance(node.op, ast.UAdd):
+                return cases
+            return [(g, ("c", -o[1]) if o[0] == "c" else ("a", "$mul", o, ("c", -1.0)), lv) for g, o, lv in cases]
+        if isinstance(node, ast.BinOp):
+            if type(node.op) not in _AOP:
+                raise _Precompute  # division: durable's C division differs on 0 and NaN
+            dop, pyop = _AOP[type(node.op)]
+            out = []
+            for (gl, lo, ll), (gr, ro, lr) in itertools.product(self.num(node.left, env), self.num(node.right, env)):
+                g = _and(gl, gr)
+                if g == FALSE:
+                    continue
+                o = ("c", pyop(lo[1], ro[1])) if lo[0] == ro[0] == "c" else ("a", dop, lo, ro)
+                out.append((g, o, ll | lr))
+            return out
+        if isinstance(node, ast.IfExp):
+            t, f = self.cond(node.test, True, env), self.cond(node.test, False, env)
+            out = [(_and(t, g), o, lv) for g, o, lv in self.num(node.body, env)]
+            out += [(_and(f, g), o, lv) for g, o, lv in self.num(node.orelse, env)]
+            return [c for c in out if c[0] != FALSE]
+        if isinstance(node, ast.Call) and node.func.id == "len":
+            return one(("f", self.fields.count()))
+        raise _Precompute  # min, max, abs
+
+    def leaf(self, node: ast.Attribute, env) -> str:
+        base = node.value
+        if isinstance(base, ast.Name) and base.id == "ownship":
+            return self.fields.own(node.attr)
+        if isinstance(base, ast.Name):
+            return self.fields.intr(env[base.id], node.attr)
+        return self.fields.intr(base.slice.value, node.attr)
+
+    # -- the native fallback --------------------------------------------------------------
+    def precompute(self, node, pol: bool, env):
+        tree = _Inline(self.compiled, env).visit(copy.deepcopy(node))
+        ast.fix_missing_locations(tree)
+        text = ast.unparse(tree)
+        expr = Expr(text, tree, BOOL, set())
+        fn = compile_scalar({"_p": expr}, self.scope, self.seed)["_p"]
+        if text not in self.precomputed:
+            self.precomputed.append(text)
+        if "action" in self.scope.extra and any(isinstance(n, ast.Name) and n.id == "action" for n in ast.walk(tree)):
+            # it reads the selected action, which only durable's stage 2 knows: one field per
+            # possible action, and durable picks the one of the event's `action`
+            return _or(*[_and(_test("action", "==", a),
+                              _flag(self.fields.precomputed(f"{text} @action={a}", fn, {"action": a}), pol))
+                         for a in self.compiled.spec.actions])
+        return _flag(self.fields.precomputed(text, fn, {}), pol)
+
+
+class _Inline(ast.NodeTransformer):
+    """Loop variables -> intruders[k]; features -> their expressions (for codegen)."""
+
+    def __init__(self, compiled: CompiledSpec, env: dict[str, int]):
+        self.compiled, self.env = compiled, env
+
+    def visit_Name(self, node):
+        if node.id in self.env:
+            return ast.Subscript(value=ast.Name(id="intruders", ctx=ast.Load()),
+                                 slice=ast.Constant(self.env[node.id]), ctx=ast.Load())
+        if node.id in self.compiled.features:
+            return _Inline(self.compiled, {}).visit(copy.deepcopy(self.compiled.features[node.id].tree))
+        return node
+
+    def visit_GeneratorExp(self, node):  # a loop variable shadows nothing outside its loop
+        var = node.generators[0].target.id
+        saved, self.env = self.env, {k: v for k, v in self.env.items() if k != var}
+        self.generic_visit(node)
+        self.env = saved
+        return node
+
+
+# ------------------------------------------------------------------------------------------
+# The engine
+# ------------------------------------------------------------------------------------------
+_COUNTER = itertools.count(1)
+_STAGE, _HITS = "_stage", "_hits"
+
+
+class DurableEngine:
+    """The spec's rules and overrides as one durable_rules ruleset (see the module docstring)."""
+
+    backend = "durable"
+
+    def __init__(self, compiled: CompiledSpec, seed: int = 0):
+        durable_engine, self._c = _durable()
+        self.compiled, self.seed = compiled, seed
+        self.spec, self.parameters = compiled.spec, compiled.parameters
+        self.rule_ids = [r.id for r, _ in compiled.rules]
+        self.rule_actions = [r.then for r, _ in compiled.rules]
+        self.override_ids = [r.id for r, _ in compiled.overrides]
+        self._fields = _Fields()
+        sel = _Translator(compiled, compiled.scope, self._fields, seed)
+        ovr = _Translator(compiled, compiled.override_scope, self._fields, seed)
+        self._conditions = {r.id: sel.cond(e.tree, True, {}) for r, e in compiled.rules}
+        self._override_conditions = {r.id: ovr.cond(e.tree, True, {}) for r, e in compiled.overrides}
+        self.precomputed = sel.precomputed + [t for t in ovr.precomputed if t not in sel.precomputed]
+        self._event_fields = [(name, spec) for name, spec in self._fields.specs.items()]
+        self._lock = threading.RLock()
+        self._ids = itertools.count(1)
+        self._selected: dict[int, int] = {}
+        self._overridden: dict[int, int | None] = {}
+        self._hits: dict[int, list[int]] = {}
+
+        self.definition = self._definition()  # JSON-able ruleset (no action functions)
+        digest = hashlib.sha256(json.dumps(self.definition, sort_keys=True).encode()).hexdigest()[:10]
+        self.ruleset_name = f"toolkit_{_safe(self.spec.name)}_{digest}_{next(_COUNTER)}"
+        rules = copy.deepcopy(self.definition)
+        for name, rule in rules.items():
+            rule["run"] = self._action(name)
+
+        class _Host(durable_engine.Host):
+            def _run(self):  # no background dispatch/timer threads: every action runs in `post`
+                pass
+
+        self._host = _Host()
+        self._host.register_rulesets({self.ruleset_name: rules})
+        self._ruleset = self._host.get_ruleset(self.ruleset_name)
+        self._not_handled = durable_engine.MessageNotHandledException
+        self._closed = False
+
+    # -- building -------------------------------------------------------------------------
+    def _definition(self) -> dict[str, dict]:
+        defs: dict[str, dict] = {}
+        for k, rid in enumerate(self.rule_ids):
+            f = self._conditions[rid]
+            if f == FALSE:
+                continue  # can never fire; durable needs no rule for it
+            cond = _and(_flag(_STAGE, 1), f)
+            defs[f"r{k}"] = {"all": [{"m": _to_json(cond)}], "pri": k + 1}
+        if self.override_ids:
+            for j, oid in enumerate(self.override_ids):
+                f = self._override_conditions[oid]
+                if f != FALSE:
+                    defs[f"o{j}"] = {"all": [{"m": _to_json(_and(_flag(_STAGE, 2), f))}], "pri": j + 1}
+            defs["o_none"] = {"all": [{"m": _to_json(_flag(_STAGE, 2))}], "pri": len(self.override_ids) + 1}
+        return defs
+
+    def _action(self, name: str):
+        """The durable action of rule `name` (one argument: durable's closure)."""
+        selected, overridden, hits = self._selected, self._overridden, self._hits
+        chain = bool(self.override_ids)
+        if name.startswith("r"):
+            k, then = int(name[1:]), self.rule_actions[int(name[1:])]
+
+            def select(c):
+                m = c._m["m"]
+                if m.get(_HITS):
+                    hits.setdefault(m["id"], []).append(k)
+                    return
+                selected[m["id"]] = k
+                if chain:  # forward-chain the override stage inside durable
+                    e = {key: v for key, v in m.items() if key != "sid"}
+                    e.update({_STAGE: 2, "action": then, "id": -m["id"]})
+                    c.post(e)
+            return select
+
+        j = None if name == "o_none" else int(name[1:])
+
+        def override(c):
+            overridden[-c._m["m"]["id"]] = j
+        return override
+
+    # -- events ---------------------------------------------------------------------------
+    def event(self, observation) -> dict[str, Any]:
+        """The flattened event that `decide` posts (without its id and stage)."""
+        O, I = scalar_inputs(observation)
+        ev: dict[str, Any] = {}
+        for name, spec in self._event_fields:
+            kind = spec[0]
+            if kind == "own" or kind == "intr":
+                v = O[spec[1]] if kind == "own" else I[spec[1]][spec[2]]
+                if spec[-1] == NUM:
+                    v = float(v)
+                    if v != v:
+                        v = 0.0
+                    elif v in (math.inf, -math.inf):
+                        where = f"ownship.{spec[1]}" if kind == "own" else f"intruders[{spec[1]}].{spec[2]}"
+                        raise ValueError(f"the durable backend cannot carry the infinite value {where} = {v}; "
+                                         "use the native engine")
+                ev[name] = v
+            elif kind == "known":
+                src = self._fields.specs[spec[1]]
+                v = O[src[1]] if src[0] == "own" else I[src[1]][src[2]]
+                ev[name] = v == v
+            elif kind == "present":
+                ev[name] = I[spec[1]] is not MISSING
+            elif kind == "count":
+                ev[name] = float(sum(1 for x in I if x is not MISSING))
+            elif kind == "const":
+                ev[name] = spec[1]
+            else:  # "pre": natively computed boolean
+                ev[name] = bool(spec[2](O, I, self.parameters, {}, spec[3]))
+        return ev
+
+    def _post(self, message: dict, fact: bool = False) -> bool:
+        """Post an event (or assert a fact); False when no rule handled it."""
+        try:
+            if fact:
+                self._host.assert_fact(self.ruleset_name, message)
+            else:
+                self._host.post(self.ruleset_name, message)
+        except self._not_handled:
+            return False
+        return True
+
+    def _pump(self, done) -> None:
+        """Run actions that `post` left queued (durable returns None when it did not run them)."""
+        for _ in range(1000):
+            if done():
+                return
+            self._ruleset.dispatch()
+        state = self._host.get_state(self.ruleset_name, "0")
+        raise RuntimeError(f"durable_rules did not run the action for a decision (state: {state})")
+
+    def _check_state(self) -> None:
+        state = self._host.get_state(self.ruleset_name, "0")
+        if "exception" in state:  # an action raised: durable stores it in the session state
+            message = state.pop("exception")
+            self._host.update_state(self.ruleset_name, {"sid": "0", "exception": None} | state)
+            raise RuntimeError(f"a durable_rules action failed: {message}")
+
+    # -- the interface ----------------------------------------------------------------------
+    def hits(self, observation) -> list[str]:
+        """Ids of every rule whose condition holds, in spec order (durable fires each once)."""
+        with self._lock:
+            return [self.rule_ids[k] for k in self._fire_all(self.event(observation))]
+
+    def _fire_all(self, ev: dict) -> list[int]:
+        seq = next(self._ids)
+        fact = dict(ev, id=seq, **{_STAGE: 1, _HITS: True})
+        try:
+            if self._post(fact, fact=True):
+                self._host.retract_fact(self.ruleset_name, fact)
+        except self._not_handled:
+            pass
+        return sorted(set(self._hits.pop(seq, [])))  # durable fires once per satisfied `$or` branch
+
+    def decide(self, observation) -> Decision:
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("this DurableEngine is closed")
+            ev = self.event(observation)
+            if self.spec.hit_policy == "UNIQUE":
+                fired = self._fire_all(ev)
+                if len(fired) > 1:
+                    raise EngineError(f"rules {self.rule_ids[fired[0]]!r} and {self.rule_ids[fired[1]]!r} "
+                                      "both fire under UNIQUE")
+                if not fired:
+                    raise self._gap(observation)
+                seq = next(self._ids)
+                k = fired[0]
+                self._selected[seq] = k
+                if self.override_ids:
+                    self._post({**ev, "id": -seq, _STAGE: 2, "action": self.rule_actions[k]})
+            else:
+                seq = next(self._ids)
+                if not self._post({**ev, "id": seq, _STAGE: 1}):
+                    raise self._gap(observation)
+            if seq not in self._selected or (self.override_ids and seq not in self._overridden):
+                self._check_state()
+                self._pump(lambda: seq in self._selected and (not self.override_ids or seq in self._overridden))
+            k = self._selected.pop(seq)
+            j = self._overridden.pop(seq, None)
+        selected = self.rule_actions[k]
+        if j is None:
+            return Decision(selected, self.rule_ids[k], selected, None)
+        r = self.compiled.overrides[j][0]
+        return Decision(r.then, self.rule_ids[k], selected, r.id)
+
+    def _gap(self, observation) -> EngineError:
+        O, _ = scalar_inputs(observation)
+        return EngineError(f"no rule fires for ownship {O['id']!r} (a gap: run `toolkit rules check`)")
+
+    def decide_batch(self, observations: Sequence) -> list[Decision]:
+        return [self.decide(o) for o in observations]
+
+    def close(self) -> None:
+        """Free the C ruleset (also done when the engine is garbage collected)."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                try:
+                    self._c.delete_ruleset(self._ruleset._handle)
+                except Exception:  # pragma: no cover - interpreter shutdown
+                    pass
+
+    def __del__(self):
+        if getattr(self, "_ruleset", None) is not None and not getattr(self, "_closed", True):
+            self.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _safe(name: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in name)[:40]

@@ -1,0 +1,138 @@
+"""Observations (toolkit.spec.observation) of every active drone, built from BlueSky's state.
+
+Definitions, vectorised over all agents of a decision step:
+- dist_to_next_wpt_m: BlueSky's geodesic `geo.qdrdist` from the drone to its active
+  waypoint (the one BlueSky's LNAV flies to; it switches at the fly-by turn start).
+- distance_m between drones: BlueSky's `geo.kwikdist` (flat earth, within 0.05% of
+  qdrdist at these ranges), the same distance the NMAC check uses.
+- Front-intruder candidates of an ownship: other drones within its sensing range whose
+  route passes through the ownship's next waypoint (same route, or a route merging or
+  crossing there), i.e. traffic converging on the same bottleneck. The two closest by
+  distance_m are kept, closest first (ties by BlueSky order).
+- ahead: the intruder is closer than the ownship to the ownship's next waypoint (both
+  by qdrdist), so same-route traffic behind the ownship is a threat that is not ahead.
+- same_route: both fly the same route id.
+- time_to_collision_s: with constant ground velocities on a local flat earth, the time
+  until the horizontal distance first falls to the NMAC horizontal threshold; 0 when
+  already inside it, None when the two never come that close or are diverging.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolkit.spec.observation import Intruder, Observation, Ownship
+from toolkit.spec.scenario import Scenario
+
+NM = 1852.0
+DEG_M = 6371000.0 * np.pi / 180.0  # metres per degree on BlueSky's kwikdist sphere
+
+
+@dataclass
+class FleetState:
+    """Active drones at one instant, in BlueSky's aircraft order (arrays of equal length)."""
+
+    ids: list[str]
+    route: np.ndarray        # index into Scenario.airspace.routes
+    next_wp: np.ndarray      # index into Scenario.airspace.waypoints
+    config: list[str]
+    lat: np.ndarray
+    lon: np.ndarray
+    alt: np.ndarray          # m
+    hdg: np.ndarray          # deg
+    tas: np.ndarray          # m/s; no wind, so also the ground speed
+    gs_north: np.ndarray     # m/s
+    gs_east: np.ndarray      # m/s
+    desired: np.ndarray      # m/s
+    last_action: list[str]
+    had_nmac: np.ndarray     # bool
+
+
+class ObservationBuilder:
+    def __init__(self, scenario: Scenario):
+        from bluesky.tools import geo  # after BlueSky's init: the compiled functions
+
+        self._geo = geo
+        airspace = scenario.airspace
+        self.wp_ids = list(airspace.waypoints)
+        self.wp_types = [w.type for w in airspace.waypoints.values()]
+        self.wp_lat = np.array([w.lat for w in airspace.waypoints.values()])
+        self.wp_lon = np.array([w.lon for w in airspace.waypoints.values()])
+        self.route_ids = list(airspace.routes)
+        self.route_has = np.zeros((len(self.route_ids), len(self.wp_ids)), bool)
+        for r, chain in enumerate(airspace.routes.values()):
+            self.route_has[r, [self.wp_ids.index(w) for w in chain]] = True
+        self.configs = scenario.configurations
+        self.nmac_m = scenario.sim.nmac_horizontal_m.value
+
+    def pair_distances(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+        """(n, n) horizontal distances in metres."""
+        return np.asarray(self._geo.kwikdist_matrix(lat, lon, lat, lon)).reshape(len(lat), len(lat)) * NM
+
+    def waypoint_distances(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+        """(n, waypoints) geodesic distances in metres."""
+        n, w = len(lat), len(self.wp_ids)
+        _, d = self._geo.qdrdist(np.repeat(lat, w), np.repeat(lon, w), np.tile(self.wp_lat, n),
+                                 np.tile(self.wp_lon, n))
+        return np.asarray(d).reshape(n, w) * NM
+
+    def time_to_nmac(self, s: FleetState) -> np.ndarray:
+        """(n, n) seconds until drone j comes within the NMAC radius of drone i; NaN for never."""
+        mean_lat = np.radians((s.lat[:, None] + s.lat[None, :]) / 2)
+        east = (s.lon[None, :] - s.lon[:, None]) * np.cos(mean_lat) * DEG_M
+        north = (s.lat[None, :] - s.lat[:, None]) * DEG_M
+        ve = s.gs_east[None, :] - s.gs_east[:, None]
+        vn = s.gs_north[None, :] - s.gs_north[:, None]
+        a = ve * ve + vn * vn
+        b = east * ve + north * vn                       # half the linear coefficient
+        c = east * east + north * north - self.nmac_m ** 2
+        disc = b * b - a * c
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = (-b - np.sqrt(disc)) / a
+        closing = (a > 0) & (b < 0) & (disc >= 0)
+        return np.where(c <= 0, 0.0, np.where(closing, t, np.nan))
+
+    def build(self, s: FleetState) -> list[Observation]:
+        n = len(s.ids)
+        if n == 0:
+            return []
+        dist = self.pair_distances(s.lat, s.lon)
+        to_wp = self.waypoint_distances(s.lat, s.lon)
+        d_next = to_wp[np.arange(n), s.next_wp]
+        ttc = self.time_to_nmac(s)
+        # candidates[i, j]: j converges on i's next waypoint and is within i's sensing range
+        sensing = np.array([self.configs[c].sensing_range_m for c in s.config])
+        candidate = self.route_has[s.route][:, s.next_wp].T & (dist <= sensing[:, None])
+        np.fill_diagonal(candidate, False)
+        ahead = to_wp[:, s.next_wp].T < d_next[:, None]      # [i, j]: j nearer i's waypoint
+        order = np.argsort(np.where(candidate, dist, np.inf), axis=1, kind="stable")[:, :2]
+
+        common = self._common(s, d_next)
+        out = []
+        for i in range(n):
+            cfg = self.configs[s.config[i]]
+            own = Ownship.model_construct(
+                **common[i], min_speed_mps=cfg.min_speed_mps, max_speed_mps=cfg.max_speed_mps,
+                accel_mps2=cfg.accel_mps2, desired_speed_mps=float(s.desired[i]),
+                sensing_range_m=cfg.sensing_range_m, had_nmac=bool(s.had_nmac[i]))
+            intruders = []
+            for j in order[i].tolist():
+                if not candidate[i, j]:
+                    break
+                t = float(ttc[i, j])
+                intruders.append(Intruder.model_construct(
+                    **common[j], distance_m=float(dist[i, j]), time_to_collision_s=None if t != t else t,
+                    same_route=bool(s.route[i] == s.route[j]), ahead=bool(ahead[i, j])))
+            out.append(Observation.model_construct(ownship=own, intruders=intruders))
+        return out
+
+    def _common(self, s: FleetState, d_next: np.ndarray) -> list[dict]:
+        """The Aircraft fields of every drone, as plain Python values."""
+        cols = zip(s.ids, s.config, s.lat.tolist(), s.lon.tolist(), s.alt.tolist(), s.hdg.tolist(),
+                   s.tas.tolist(), s.route.tolist(), s.next_wp.tolist(), d_next.tolist(), s.last_action)
+        return [dict(id=i, type=self.configs[c].display_type, config=c, lat=la, lon=lo, alt_m=al,
+                     heading_deg=h, speed_mps=v, route_id=self.route_ids[r], next_wpt_id=self.wp_ids[w],
+                     next_wpt_type=self.wp_types[w], dist_to_next_wpt_m=d, last_action=a)
+                for i, c, la, lo, al, h, v, r, w, d, a in cols]

@@ -1,0 +1,280 @@
+"""Declared simulation scenarios: agent configurations, airspace, traffic draw and sim settings.
+
+A scenario file (experiments/scenarios/*.yaml) says which routes fly and how traffic is
+drawn, and names three shared files by path, relative to itself: the agent configurations
+(Table 1, rulespecs/agents.yaml), the airspace (waypoint graph and route pool) and the sim
+settings (time step, decision interval, NMAC thresholds with their source, time cap).
+Each file is validated on its own Source, so an error names the file that holds the bad
+value, its line and its field; checks that span files (a route the airspace lacks, more
+agents than spawn slots) name the scenario file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+
+from toolkit.spec.source import Source, SpecError, apply_overrides, read_yaml, validate
+
+ConfigId = Literal["X", "Y"]  # the Observation schema's configurations
+FT = 0.3048
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Range(_Strict):
+    min: float
+    max: float
+
+    @field_validator("max")
+    @classmethod
+    def _ordered(cls, v: float, info: ValidationInfo) -> float:
+        lo = info.data.get("min")
+        if lo is not None and v < lo:
+            raise ValueError(f"max ({v:g}) is below min ({lo:g})")
+        return v
+
+
+class IntRange(Range):
+    min: int = Field(ge=0)
+    max: int = Field(ge=0)
+
+
+# -- agents.yaml ---------------------------------------------------------------------
+class Configuration(_Strict):
+    """One kinematic configuration (Table 1) and the BlueSky type that flies it."""
+
+    description: str = ""
+    display_type: str = Field(min_length=1, description="model name shown in observations and prompts")
+    bluesky_type: str = Field(min_length=1, description="BlueSky/OpenAP aircraft type used for CRE")
+    min_speed_mps: float = Field(ge=0)
+    max_speed_mps: float = Field(gt=0)
+    accel_mps2: float = Field(gt=0, description="magnitude of one accelerate/decelerate action")
+    sensing_range_m: float = Field(gt=0)
+    desired_speed_mps: Range = Field(description="each drone's desired speed is drawn from this range")
+
+    @field_validator("max_speed_mps")
+    @classmethod
+    def _speed_order(cls, v: float, info: ValidationInfo) -> float:
+        lo = info.data.get("min_speed_mps")
+        if lo is not None and v < lo:
+            raise ValueError(f"max_speed_mps ({v:g}) is below min_speed_mps ({lo:g})")
+        return v
+
+    @field_validator("desired_speed_mps")
+    @classmethod
+    def _desired_inside(cls, v: Range, info: ValidationInfo) -> Range:
+        lo, hi = info.data.get("min_speed_mps"), info.data.get("max_speed_mps")
+        if lo is not None and hi is not None and not (lo <= v.min and v.max <= hi):
+            raise ValueError(f"[{v.min:g}, {v.max:g}] is outside the speed range [{lo:g}, {hi:g}]")
+        return v
+
+
+class AgentsFile(_Strict):
+    configurations: dict[ConfigId, Configuration] = Field(min_length=1)
+
+
+# -- airspace --------------------------------------------------------------------------
+class Waypoint(_Strict):
+    type: Literal["Route", "Merge", "Intersection"]
+    lat: float = Field(ge=-90, le=90)
+    lon: float = Field(ge=-180, le=180)
+    description: str = ""
+
+
+class Airspace(_Strict):
+    """A waypoint graph at one altitude and a pool of routes, each a chain of waypoint ids."""
+
+    name: str
+    description: str = ""
+    altitude_ft: float = Field(gt=0)
+    waypoints: dict[str, Waypoint] = Field(min_length=2)
+    routes: dict[str, list[str]] = Field(min_length=1)
+
+    @property
+    def altitude_m(self) -> float:
+        return self.altitude_ft * FT
+
+    def check(self, source: Source) -> None:
+        for rid, chain in self.routes.items():
+            if len(chain) < 2:
+                raise source.error(("routes", rid), "a route needs at least two waypoints")
+            for k, wid in enumerate(chain):
+                if wid not in self.waypoints:
+                    raise source.error(("routes", rid, k), f"undefined waypoint {wid!r}")
+                if k and chain[k - 1] == wid:
+                    raise source.error(("routes", rid, k), f"waypoint {wid!r} repeats")
+
+
+# -- sim settings ----------------------------------------------------------------------
+class Threshold(_Strict):
+    value: float = Field(gt=0)
+    source: str = Field(min_length=1, description="where the value comes from")
+
+
+class SimSettings(_Strict):
+    dt_s: float = Field(gt=0, description="BlueSky time step")
+    decision_interval_s: float = Field(gt=0, description="time between policy decisions")
+    nmac_horizontal_m: Threshold
+    nmac_vertical_m: Threshold
+    time_cap_s: float = Field(gt=0, description="the episode ends here even if drones are still flying")
+
+    @field_validator("decision_interval_s")
+    @classmethod
+    def _whole_steps(cls, v: float, info: ValidationInfo) -> float:
+        dt = info.data.get("dt_s")
+        if dt and abs(v / dt - round(v / dt)) > 1e-9:
+            raise ValueError(f"must be a whole number of time steps (dt_s = {dt:g})")
+        return v
+
+    @property
+    def decision_steps(self) -> int:
+        return round(self.decision_interval_s / self.dt_s)
+
+
+# -- the scenario file -------------------------------------------------------------------
+class RouteDraw(_Strict):
+    pool: list[str] = Field(min_length=1, description="routes of the airspace to draw from")
+    count: IntRange = Field(description="how many routes fly; min = max = len(pool) flies them all")
+
+
+class Traffic(_Strict):
+    total: Optional[IntRange] = Field(None, description="agents in all, drawn per seed")
+    per_route: Optional[int] = Field(None, ge=1, description="agents on every active route")
+    config_mix: dict[ConfigId, float] = Field(min_length=1, description="relative weight of each configuration")
+    spawn_window_s: Range = Field(description="first and last possible spawn time")
+    min_headway_s: float = Field(gt=0, description="spawns on one route are at least this far apart")
+
+    @model_validator(mode="after")
+    def _one_count(self) -> "Traffic":
+        if (self.total is None) == (self.per_route is None):
+            raise ValueError("give exactly one of 'total' and 'per_route'")
+        return self
+
+    @field_validator("config_mix")
+    @classmethod
+    def _weights(cls, v: dict[str, float]) -> dict[str, float]:
+        if any(w < 0 for w in v.values()) or not sum(v.values()) > 0:
+            raise ValueError("weights must be non-negative with a positive sum")
+        return v
+
+    @field_validator("spawn_window_s")
+    @classmethod
+    def _window(cls, v: Range) -> Range:
+        if v.min < 0:
+            raise ValueError("spawn times start at 0 or later")
+        return v
+
+    @property
+    def slots_per_route(self) -> int:
+        """Spawn times on one route: window start, then every min_headway_s up to window end."""
+        w = self.spawn_window_s
+        return int(math.floor((w.max - w.min) / self.min_headway_s + 1e-9)) + 1
+
+    def slot_times(self) -> list[float]:
+        return [self.spawn_window_s.min + k * self.min_headway_s for k in range(self.slots_per_route)]
+
+
+class ScenarioFile(_Strict):
+    name: str
+    description: str = ""
+    agents: str = Field(description="path of the agent configurations file, relative to this file")
+    airspace: str = Field(description="path of the airspace file, relative to this file")
+    sim: str = Field(description="path of the sim settings file, relative to this file")
+    routes: RouteDraw
+    traffic: Traffic
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A loaded scenario: every part validated and cross-checked."""
+
+    name: str
+    description: str
+    path: str
+    configurations: dict[str, Configuration]
+    airspace: Airspace
+    sim: SimSettings
+    routes: RouteDraw
+    traffic: Traffic
+    digest: str  # sha256 of all parts after overrides: same digest, same draw per seed
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "path": self.path, "digest": self.digest,
+                "configurations": {k: c.model_dump() for k, c in self.configurations.items()},
+                "airspace": self.airspace.model_dump(), "sim": self.sim.model_dump(),
+                "routes": self.routes.model_dump(), "traffic": self.traffic.model_dump()}
+
+
+_SECTIONS = {"agents": "configurations", "airspace": None, "sim": None}
+
+
+def load_scenario(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Load a scenario and the files it names; `overrides` keys are dotted, e.g.
+    `traffic.per_route`, `sim.dt_s`, `sim.nmac_horizontal_m` or `agents.X.max_speed_mps`."""
+    source = read_yaml(path)
+    parts = {"agents": None, "airspace": None, "sim": None}
+    if isinstance(source.data, dict):
+        for key in parts:
+            ref = source.data.get(key)
+            if not isinstance(ref, str):
+                raise source.error((key,), "expected the path of a YAML file")
+            ref_path = Path(source.file).parent / ref
+            if not ref_path.is_file():
+                raise source.error((key,), f"file not found: {ref_path}")
+            parts[key] = read_yaml(ref_path)
+    by_part: dict[str | None, dict[str, Any]] = {}
+    for key, value in (overrides or {}).items():
+        head, _, rest = key.partition(".")
+        target = head if head in parts and rest else None
+        by_part.setdefault(target, {})[rest if target else key] = value
+    for target, items in by_part.items():
+        apply_overrides(parts[target] if target else source, items,
+                        section=_SECTIONS.get(target) if target else None)
+
+    scen = validate(ScenarioFile, source)
+    agents = validate(AgentsFile, parts["agents"])
+    airspace = validate(Airspace, parts["airspace"])
+    airspace.check(parts["airspace"])
+    sim = validate(SimSettings, parts["sim"])
+    _cross_check(scen, airspace, agents, source)
+    blob = json.dumps([scen.model_dump(), agents.model_dump(), airspace.model_dump(), sim.model_dump()],
+                      sort_keys=True)
+    return Scenario(scen.name, scen.description, str(path), dict(agents.configurations), airspace, sim,
+                    scen.routes, scen.traffic, hashlib.sha256(blob.encode()).hexdigest())
+
+
+def _cross_check(scen: ScenarioFile, airspace: Airspace, agents: AgentsFile, source: Source) -> None:
+    for k, rid in enumerate(scen.routes.pool):
+        if rid not in airspace.routes:
+            raise source.error(("routes", "pool", k), f"route {rid!r} is not in airspace {airspace.name!r}")
+    if len(set(scen.routes.pool)) != len(scen.routes.pool):
+        raise source.error(("routes", "pool"), "a route appears twice")
+    if scen.routes.count.min < 1 or scen.routes.count.max > len(scen.routes.pool):
+        raise source.error(("routes", "count"), f"must lie within 1..{len(scen.routes.pool)} (the pool size)")
+    for cid in scen.traffic.config_mix:
+        if cid not in agents.configurations:
+            raise source.error(("traffic", "config_mix", cid), f"configuration {cid!r} is not declared")
+    t = scen.traffic
+    slots = t.slots_per_route
+    window = f"window {t.spawn_window_s.min:g}-{t.spawn_window_s.max:g} s, headway {t.min_headway_s:g} s"
+    if t.per_route is not None and t.per_route > slots:
+        raise source.error(("traffic", "per_route"),
+                           f"{t.per_route} agents per route but only {slots} spawn slots per route ({window})")
+    if t.total is not None and t.total.max > scen.routes.count.min * slots:
+        raise source.error(("traffic", "total", "max"),
+                           f"up to {t.total.max} agents but as few as {scen.routes.count.min} routes x "
+                           f"{slots} spawn slots = {scen.routes.count.min * slots} ({window})")
+
+
+__all__ = ["AgentsFile", "Airspace", "Configuration", "Range", "Scenario", "SimSettings", "SpecError",
+           "Threshold", "Traffic", "Waypoint", "load_scenario"]

@@ -11,5 +11,5 @@ routes:
 traffic:
   per_route: 5                   # Figure 3
   config_mix: {X: 0.5, Y: 0.5}
-  spawn_window_s: {min: 0, max: 240}
-  min_headway_s: 20
+  spawn_window_s: {min: 0, max: 600}   # as frisco.yaml
+  min_headway_s: 30                    # as frisco.yaml: 21 slots per route

@@ -11,7 +11,10 @@ routes:
 traffic:
   total: {min: 20, max: 30}      # Section 4: "each scenario involves 20-30 sUASs"
   config_mix: {X: 0.5, Y: 0.5}   # not in the paper: an even mix of Table 1's configurations
-  spawn_window_s: {min: 0, max: 240}
-  # 20 s apart on one route is >= 400 m at the slowest desired speed (20 m/s), the rule spec's
-  # safe distance, so no drone spawns inside another's threat radius. 13 slots per route.
-  min_headway_s: 20
+  # 10 minutes of spawns: 20-30 drones then pass a merge about every 30 s, at cruise speed
+  # ~1 km apart, so the corridors after the merges are below their capacity at the rule spec's
+  # 400 m safe distance (with 4 minutes they saturate and jam whatever the policy).
+  spawn_window_s: {min: 0, max: 600}
+  # 30 s apart on one route is >= 600 m at the slowest desired speed (20 m/s), beyond the rule
+  # spec's 400 m safe distance, so no drone spawns inside another's threat radius. 21 slots.
+  min_headway_s: 30

@@ -76,6 +76,42 @@ def observations(draw, max_intruders: int = 2) -> Observation:
     return Observation.model_validate({"ownship": own, "intruders": intruders})
 
 
+def random_observations(n: int, seed: int = 0) -> list[Observation]:
+    """The same threshold-heavy distribution without hypothesis, for the bulk tests."""
+    import random
+    rng = random.Random(seed)
+
+    def around(*centres, lo=0.0, hi=2000.0):
+        c = rng.choice(centres)
+        v = rng.choice([c, c + rng.choice([-1e-9, 1e-9]), math.nextafter(c, rng.choice([-math.inf, math.inf])),
+                        c + rng.uniform(-5, 5), rng.uniform(lo, hi)])
+        return max(v, lo)
+
+    out = []
+    for _ in range(n):
+        max_speed, min_speed = rng.choice([44.88, 30.12, 25.0]), rng.choice([0.0, 5.0])
+        accel, desired = rng.choice([1.71, 1.02, 2.5]), rng.choice([33.44, 25.0, 20.0])
+        speed = around(max_speed - accel * DT, min_speed + accel * DT, desired, max_speed, hi=50.0)
+        own = {"id": rng.choice(["A01", "A02", "E05"]), "type": "t", "config": rng.choice("XY"), "lat": 33.15,
+               "lon": -96.82, "alt_m": 121.92, "heading_deg": 20.0, "speed_mps": speed,
+               "min_speed_mps": min_speed, "max_speed_mps": max_speed, "accel_mps2": accel,
+               "desired_speed_mps": desired, "route_id": "R1", "next_wpt_id": "WP4", "next_wpt_type": "Merge",
+               "dist_to_next_wpt_m": around(400.0, 150.0), "sensing_range_m": 1000.0, "last_action": "hold",
+               "had_nmac": rng.random() < 0.5}
+        intruders = [{"id": rng.choice(["B01", "C02", "A01"]) + str(k), "type": "t", "config": rng.choice("XY"),
+                      "lat": 33.151, "lon": -96.82, "alt_m": 121.92, "heading_deg": 20.0,
+                      "speed_mps": speed if rng.random() < 0.4 else around(speed, 25.0, hi=50.0),
+                      "route_id": rng.choice(["R1", "R2"]), "next_wpt_id": "WP4", "next_wpt_type": "Merge",
+                      "dist_to_next_wpt_m": rng.uniform(0, 3000), "last_action": "hold",
+                      "distance_m": around(150.0, 400.0),
+                      "time_to_collision_s": None if rng.random() < 0.3 else around(20.0, 5.0, hi=300.0),
+                      "same_route": rng.random() < 0.5, "ahead": rng.random() < 0.5}
+                     for k in range(rng.randint(0, 2))]
+        intruders.sort(key=lambda i: i["distance_m"])
+        out.append(Observation.model_validate({"ownship": own, "intruders": intruders}))
+    return out
+
+
 # ---- a second spec: UNIQUE, with a time-to-collision feature -------------------------------
 TTC_SPEC = textwrap.dedent("""\
     name: ttc unique
@@ -175,7 +211,7 @@ def test_unique_spec_exercises_every_rule_and_override(ttc):
     """The random agreement above means something only if the second spec's rules all fire."""
     native, durable = ttc
     seen = set()
-    for obs in st.lists(observations(), min_size=600, max_size=600).example():
+    for obs in random_observations(2000, seed=1):
         d = _outcome(durable, obs)
         assert d == _outcome(native, obs)
         if isinstance(d, type):
@@ -190,7 +226,7 @@ def test_unique_spec_exercises_every_rule_and_override(ttc):
 
 def test_batch_agrees(shipped):
     native, durable = shipped
-    batch = st.lists(observations(), min_size=300, max_size=300).example()
+    batch = random_observations(300, seed=2)
     assert durable.decide_batch(batch) == native.decide_batch(batch) == [native.decide(o) for o in batch]
 
 
@@ -211,11 +247,16 @@ def test_seeds_change_the_coin_like_native(request):
 # ---- missing values -------------------------------------------------------------------------
 NAN_SPEC = textwrap.dedent("""\
     name: nan semantics
-    parameters: {}
     rules:
-      - {id: a, when: not (intruders[0].distance_m < 100) and not (intruders[1].time_to_collision_s >= 5), then: hold}
-      - {id: b, when: intruders[1].distance_m != 7 and not known(intruders[0].time_to_collision_s), then: accelerate}
-      - {id: c, when: intruders[0].distance_m < 100 or intruders[0].distance_m >= 100, then: decelerate}
+      - id: a
+        when: not (intruders[0].distance_m < 100) and not (intruders[1].time_to_collision_s >= 5)
+        then: hold
+      - id: b
+        when: intruders[1].distance_m != 7 and not known(intruders[0].time_to_collision_s)
+        then: accelerate
+      - id: c
+        when: intruders[0].distance_m < 100 or intruders[0].distance_m >= 100
+        then: decelerate
       - {id: d, when: 'true', then: hold}
     """)
 
@@ -236,7 +277,10 @@ def test_missing_values_follow_native_nan_semantics(tmp_path, shipped):
     # no intruders: `not (x < 100)` and `x != 7` with x missing are true, as in Python with NaN
     assert native.hits(Observation.model_validate({"ownship": own})) == ["a", "b", "d"]
     nan_own = Observation.model_validate({"ownship": {**own, "speed_mps": float("nan")}})
-    assert shipped[1].decide(nan_own) == shipped[0].decide(nan_own)
+    assert _outcome(shipped[1], nan_own) == _outcome(shipped[0], nan_own) == EngineError  # a gap in both
+    nan_desired = Observation.model_validate({"ownship": {**own, "desired_speed_mps": float("nan"),
+                                                          "dist_to_next_wpt_m": 100.0}})
+    assert shipped[1].decide(nan_desired) == shipped[0].decide(nan_desired)
     with pytest.raises(ValueError, match="infinite"):
         shipped[1].decide(Observation.model_validate({"ownship": {**own, "speed_mps": math.inf}}))
     durable.close()
@@ -266,7 +310,7 @@ def test_parameters_overrides_reach_the_ruleset(request):
 def test_many_decisions_one_session(shipped):
     """3000+ decisions (more than durable's 1024 live sessions) without growth or crash."""
     native, durable = shipped
-    batch = st.lists(observations(), min_size=50, max_size=50).example()
+    batch = random_observations(50, seed=3)
     expected = native.decide_batch(batch)
     for _ in range(70):
         assert durable.decide_batch(batch) == expected
@@ -281,7 +325,7 @@ def test_two_engines_of_one_spec_in_one_process(request):
     native = Engine(compiled)
     a, b = DurableEngine(compiled), DurableEngine(load_rulespec(path))
     assert a.ruleset_name != b.ruleset_name
-    for obs in st.lists(observations(), min_size=100, max_size=100).example():
+    for obs in random_observations(100, seed=4):
         assert a.decide(obs) == b.decide(obs) == native.decide(obs)
     a.close()
     with pytest.raises(RuntimeError, match="closed"):
@@ -292,6 +336,34 @@ def test_two_engines_of_one_spec_in_one_process(request):
     for _ in range(30):  # and new ones keep coming without name clashes
         with DurableEngine(compiled) as d:
             assert d.decide(compiled.examples[1][1]) == native.decide(compiled.examples[1][1])
+
+
+def test_actions_left_to_another_dispatcher_or_failing_are_recovered(shipped):
+    """durable's `post` returns None when its timer threads took the actions, and stores an
+    action's exception in the session state: neither loses or garbles a decision."""
+    import durable.engine as de
+    native, durable = shipped
+    cases = [obs for _, obs in native.compiled.examples]
+    run_actions = durable._ruleset.do_actions
+    try:
+        durable._ruleset.do_actions = lambda state, complete: complete(None, None)
+        assert [durable.decide(o) for o in cases] == [native.decide(o) for o in cases]
+    finally:
+        durable._ruleset.do_actions = run_actions
+    first = native.decide(cases[0]).rule_id
+    name = f"r{native.rule_ids.index(first)}"
+    action = durable._ruleset._actions[name]
+
+    def boom(c):
+        raise ValueError("boom")
+    try:
+        durable._ruleset._actions[name] = de.Promise(boom)
+        with pytest.raises(RuntimeError, match="boom"):
+            durable.decide(cases[0])
+    finally:
+        durable._ruleset._actions[name] = action
+    assert [durable.decide(o) for o in cases] == [native.decide(o) for o in cases]
+    assert "exception" not in durable._host.get_state(durable.ruleset_name, "0")
 
 
 def test_a_gap_is_an_engine_error(tmp_path, shipped):

@@ -7,4 +7,5 @@ import typer
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
                   help="Declared rule engines, prompts and rewards for LLM drone deconfliction.")
 
-from toolkit.cli import rules  # noqa: E402,F401  (registers commands)
+from toolkit.cli import dataset, rules  # noqa: E402,F401  (registers commands)
+from toolkit.cli import describe  # noqa: E402,F401

@@ -8,12 +8,15 @@ observation with finite values. Each spec becomes one durable_rules ruleset:
   each matching events with `_stage == 1`. A decision posts the observation as one event;
   under FIRST the highest-priority matching rule fires and consumes the event, so no other
   rule sees it (durable's own conflict resolution, not a Python loop).
-* Stage 2 (overrides): the stage-1 action posts a second event (the first one's fields plus
-  `action`, the selected action, and `_stage == 2`) back into the same ruleset, from inside
-  durable (forward chaining). Override rules have `pri` 1, 2, ... in spec order, and a
-  catch-all `no_override` rule with the lowest priority makes every stage-2 event handled.
-* UNIQUE and `hits`: the observation is asserted as a fact (every matching rule fires once,
-  in priority order), the firing rules are collected, and the fact is retracted.
+* Stage 2 (overrides): the stage-1 action posts a second event (`_stage == 2`, `action` =
+  the selected action, and the fields the override conditions read) into the same ruleset
+  from inside durable's action loop (forward chaining). Override rules have `pri` 1, 2, ...
+  in spec order, and a catch-all `o_none` rule with the lowest priority handles the rest.
+* UNIQUE and `hits`: the observation is asserted as a fact (every matching rule fires, in
+  priority order, once per satisfied `$or` branch), the firing rules are collected as a
+  set, and the fact is retracted. Under UNIQUE, two firing rules are an EngineError.
+`definition` is the JSON ruleset given to durable, `fields` the two stages' event fields,
+`precomputed` the texts of what Python computes for durable.
 
 What durable evaluates (the event's conditions), and what is computed in Python first:
 
@@ -41,6 +44,10 @@ The durable_rules 2.0.28 pitfalls are handled here, so callers never meet them:
   and its MemoryError/segfault), and posts events, which are consumed (facts, used only by
   UNIQUE/`hits`, are retracted right after);
 * every event and fact carries a unique `id` (no MessageObservedException);
+* durable's C JSON parser rejects exponents (`1e-09` is error 204) and reads digits without
+  a point as 64-bit integers, so events are written by our own exact encoder (shortest
+  round-trip digits, positional, always with a point) and asserted on the ruleset's handle,
+  and ruleset constants that json.dumps would write with an exponent travel in the event;
 * every engine gets its own Host and a unique ruleset name (spec hash + counter), and frees
   the C ruleset when collected or closed;
 * actions take exactly one argument and record their result in Python, keyed by the event
@@ -55,6 +62,7 @@ from __future__ import annotations
 
 import ast
 import copy
+import decimal
 import hashlib
 import itertools
 import json
@@ -285,7 +293,7 @@ class _Translator:
             return _or(_and(a, b), _and(na, nb)) if pol else _or(_and(a, nb), _and(na, b))
         if t == STR:
             lo, ro = self.string(left, env), self.string(right, env)
-            return self.core(lo, op if pol else _NEG[op], ro, known=True)
+            return self.core(lo, op if pol else _NEG[op], ro)
         try:
             lcases, rcases = self.num(left, env), self.num(right, env)
             out = []
@@ -301,10 +309,12 @@ class _Translator:
             tree = ast.Compare(left=left, ops=[{v: k for k, v in _CMPOPS.items()}[op]()], comparators=[right])
             return self.precompute(tree, pol, env)
 
-    def core(self, lo, op: str, ro, known: bool = True):
+    def core(self, lo, op: str, ro):
         """`lo op ro` on known operands: a folded constant or one durable test."""
         if lo[0] == "c" and ro[0] == "c":
             return TRUE if _PYOP[op](lo[1], ro[1]) else FALSE
+        if any(o[0] == "c" and isinstance(o[1], float) and not math.isfinite(o[1]) for o in (lo, ro)):
+            raise _Precompute  # an infinite or NaN parameter: JSON cannot carry it
         if lo[0] != "f" and ro[0] == "f":
             lo, op, ro = ro, _FLIP[op], lo
         if lo[0] != "f":
@@ -318,7 +328,13 @@ class _Translator:
 
     def operand(self, o):
         if o[0] == "c":
-            return o[1]
+            if not isinstance(o[1], float):
+                return o[1]  # a string or boolean constant
+            if not math.isfinite(o[1]):
+                raise _Precompute  # JSON has no inf/nan
+            # durable reads the ruleset through json.dumps, which writes 1e-05 (and durable
+            # rejects exponents): such constants travel in the event instead, encoded exactly
+            return o[1] if _plain(o[1]) else {"$m": self.fields.const(o[1])}
         if o[0] == "f":
             return {"$m": o[1]}
         return {o[1]: {"$l": self.operand(o[2]), "$r": self.operand(o[3])}}
@@ -428,6 +444,33 @@ _COUNTER = itertools.count(1)
 _STAGE, _HITS = "_stage", "_hits"
 
 
+def _number(v: float) -> str:
+    """A float as JSON that durable_rules parses exactly: its C parser rejects exponents
+    (`1e-09` is error 204) and reads digits without a point as a 64-bit integer."""
+    text = repr(v)
+    if "e" in text:
+        text = format(decimal.Decimal(text), "f")
+    return text if "." in text else text + ".0"
+
+
+def _num_field(v, where: str) -> str:
+    """A numeric observation field as JSON: NaN (missing) -> 0.0 (its `_known` flag is false)."""
+    text = repr(float(v))
+    if "e" in text or "n" in text:  # exponent, inf or nan
+        if v != v:
+            return "0.0"
+        if v in (math.inf, -math.inf):
+            raise ValueError(f"the durable backend cannot carry the infinite value {where} = {v}; "
+                             "use the native engine")
+        return _number(v)
+    return text
+
+
+def _plain(v: float) -> bool:
+    """Whether json.dumps (used by durable for the ruleset itself) writes v so durable reads it."""
+    return math.isfinite(v) and "e" not in repr(v)
+
+
 class DurableEngine:
     """The spec's rules and overrides as one durable_rules ruleset (see the module docstring)."""
 
@@ -440,20 +483,22 @@ class DurableEngine:
         self.rule_ids = [r.id for r, _ in compiled.rules]
         self.rule_actions = [r.then for r, _ in compiled.rules]
         self.override_ids = [r.id for r, _ in compiled.overrides]
-        self._fields = _Fields()
-        sel = _Translator(compiled, compiled.scope, self._fields, seed)
-        ovr = _Translator(compiled, compiled.override_scope, self._fields, seed)
+        # each stage's event carries only the fields its conditions read
+        self._fields = (_Fields(), _Fields())
+        sel = _Translator(compiled, compiled.scope, self._fields[0], seed)
+        ovr = _Translator(compiled, compiled.override_scope, self._fields[1], seed)
         self._conditions = {r.id: sel.cond(e.tree, True, {}) for r, e in compiled.rules}
         self._override_conditions = {r.id: ovr.cond(e.tree, True, {}) for r, e in compiled.overrides}
         self.precomputed = sel.precomputed + [t for t in ovr.precomputed if t not in sel.precomputed]
-        self._event_fields = [(name, spec) for name, spec in self._fields.specs.items()]
+        self.fields = [list(f.specs) for f in self._fields]  # each stage's fields besides _stage, id, action
         self._lock = threading.RLock()
         self._ids = itertools.count(1)
+        self._body = ""  # the stage-2 fields of the observation being decided, as JSON
         self._selected: dict[int, int] = {}
         self._overridden: dict[int, int | None] = {}
         self._hits: dict[int, list[int]] = {}
 
-        self.definition = self._definition()  # JSON-able ruleset (no action functions)
+        self.definition = self._definition()  # the JSON ruleset given to durable (no actions)
         digest = hashlib.sha256(json.dumps(self.definition, sort_keys=True).encode()).hexdigest()[:10]
         self.ruleset_name = f"toolkit_{_safe(self.spec.name)}_{digest}_{next(_COUNTER)}"
         rules = copy.deepcopy(self.definition)
@@ -467,6 +512,7 @@ class DurableEngine:
         self._host = _Host()
         self._host.register_rulesets({self.ruleset_name: rules})
         self._ruleset = self._host.get_ruleset(self.ruleset_name)
+        self._encoders = tuple(self._make_encoder(f, stage) for stage, f in enumerate(self._fields, 1))
         self._not_handled = durable_engine.MessageNotHandledException
         self._closed = False
 
@@ -477,8 +523,7 @@ class DurableEngine:
             f = self._conditions[rid]
             if f == FALSE:
                 continue  # can never fire; durable needs no rule for it
-            cond = _and(_flag(_STAGE, 1), f)
-            defs[f"r{k}"] = {"all": [{"m": _to_json(cond)}], "pri": k + 1}
+            defs[f"r{k}"] = {"all": [{"m": _to_json(_and(_flag(_STAGE, 1), f))}], "pri": k + 1}
         if self.override_ids:
             for j, oid in enumerate(self.override_ids):
                 f = self._override_conditions[oid]
@@ -492,7 +537,8 @@ class DurableEngine:
         selected, overridden, hits = self._selected, self._overridden, self._hits
         chain = bool(self.override_ids)
         if name.startswith("r"):
-            k, then = int(name[1:]), self.rule_actions[int(name[1:])]
+            k = int(name[1:])
+            head = f'"action":{json.dumps(self.rule_actions[k])}'
 
             def select(c):
                 m = c._m["m"]
@@ -500,10 +546,9 @@ class DurableEngine:
                     hits.setdefault(m["id"], []).append(k)
                     return
                 selected[m["id"]] = k
-                if chain:  # forward-chain the override stage inside durable
-                    e = {key: v for key, v in m.items() if key != "sid"}
-                    e.update({_STAGE: 2, "action": then, "id": -m["id"]})
-                    c.post(e)
+                if chain:  # forward-chain the override stage inside durable (what c.post does)
+                    text = f'{{"{_STAGE}":2,"id":{-m["id"]},{head}{self._body}}}'
+                    self._ruleset._handle_result(self._c.assert_event(self._ruleset._handle, text), text)
             return select
 
         j = None if name == "o_none" else int(name[1:])
@@ -513,104 +558,149 @@ class DurableEngine:
         return override
 
     # -- events ---------------------------------------------------------------------------
-    def event(self, observation) -> dict[str, Any]:
-        """The flattened event that `decide` posts (without its id and stage)."""
+    def event(self, observation, stage: int = 1) -> dict[str, Any]:
+        """The flattened observation that `decide` posts to a stage (besides `_stage`, `id`,
+        and `action` in stage 2); missing numbers are NaN here, 0.0 in the posted JSON."""
+        return dict(self._values(observation, self._fields[stage - 1]))
+
+    def _values(self, observation, fields: _Fields):
         O, I = scalar_inputs(observation)
-        ev: dict[str, Any] = {}
-        for name, spec in self._event_fields:
+        out = []
+        for name, spec in fields.specs.items():
             kind = spec[0]
             if kind == "own" or kind == "intr":
                 v = O[spec[1]] if kind == "own" else I[spec[1]][spec[2]]
                 if spec[-1] == NUM:
                     v = float(v)
-                    if v != v:
-                        v = 0.0
-                    elif v in (math.inf, -math.inf):
+                    if v in (math.inf, -math.inf):
                         where = f"ownship.{spec[1]}" if kind == "own" else f"intruders[{spec[1]}].{spec[2]}"
                         raise ValueError(f"the durable backend cannot carry the infinite value {where} = {v}; "
                                          "use the native engine")
-                ev[name] = v
             elif kind == "known":
-                src = self._fields.specs[spec[1]]
+                src = fields.specs[spec[1]]
                 v = O[src[1]] if src[0] == "own" else I[src[1]][src[2]]
-                ev[name] = v == v
+                v = v == v
             elif kind == "present":
-                ev[name] = I[spec[1]] is not MISSING
+                v = I[spec[1]] is not MISSING
             elif kind == "count":
-                ev[name] = float(sum(1 for x in I if x is not MISSING))
+                v = float(sum(1 for x in I if x is not MISSING))
             elif kind == "const":
-                ev[name] = spec[1]
-            else:  # "pre": natively computed boolean
-                ev[name] = bool(spec[2](O, I, self.parameters, {}, spec[3]))
-        return ev
+                v = spec[1]
+            else:  # "pre": a boolean computed by the native scalar code
+                v = bool(spec[2](O, I, self.parameters, {}, spec[3]))
+            out.append((name, v))
+        return out
 
-    def _post(self, message: dict, fact: bool = False) -> bool:
-        """Post an event (or assert a fact); False when no rule handled it."""
+    def _make_encoder(self, fields: _Fields, stage: int):
+        """A function (O, I) -> JSON text of the fields, generated once per engine: this is
+        the hot path of every decision. The generated code only indexes the inputs with
+        the spec's checked field names and calls the helpers below."""
+        env: dict[str, Any] = {"_num": _num_field, "_str": json.dumps, "_MISSING": MISSING, "_P": self.parameters}
+        lines, parts = [], []  # parts: `"name":{vN}` with every value computed into vN first
+        tf = '"true" if {} else "false"'
+        for n, (name, spec) in enumerate(fields.specs.items()):
+            kind, var = spec[0], f"v{n}"
+            if kind in ("own", "intr", "known"):
+                src = fields.specs[spec[1]] if kind == "known" else spec
+                ref = f"O[{src[1]!r}]" if src[0] == "own" else f"I[{src[1]}][{src[2]!r}]"
+                where = f"ownship.{src[1]}" if src[0] == "own" else f"intruders[{src[1]}].{src[2]}"
+                if kind == "known":
+                    value = tf.format(f"{ref} == {ref}")
+                elif src[-1] == NUM:
+                    value = f"_num({ref}, {where!r})"
+                elif src[-1] == BOOL:
+                    value = tf.format(ref)
+                else:
+                    value = f"_str({ref}, ensure_ascii=False)"
+            elif kind == "present":
+                value = tf.format(f"I[{spec[1]}] is not _MISSING")
+            elif kind == "count":
+                value = "str(sum(1 for x in I if x is not _MISSING)) + '.0'"
+            elif kind == "const":
+                value = repr(_number(spec[1]))
+            else:  # "pre": a boolean computed by the native scalar code
+                env[f"_pre{n}"], env[f"_x{n}"] = spec[2], spec[3]
+                value = tf.format(f"_pre{n}(O, I, _P, {{}}, _x{n})")
+            lines.append(f"    {var} = {value}")
+            parts.append(f'"{name}":{{{var}}}')
+        # the text starts with a comma (it follows `"_stage":..,"id":..`) unless it is empty
+        src = "def encode(O, I):\n" + "\n".join(lines + ["    return f'" + "".join("," + p for p in parts) + "'"]) + "\n"
+        exec(compile(src, f"<durable stage-{stage} event of {self.spec.name}>", "exec"), env)  # our own field code
+        encode = env["encode"]
+        encode.source = src
+        return encode
+
+    def _assert(self, text: str, kind: str = "event") -> bool:
+        """Post an event (assert or retract a fact) and run the actions it triggers, as
+        Host.post does, but with our own exact JSON; False when no rule handles it."""
+        rs = self._ruleset
+        fn = {"event": self._c.assert_event, "fact": self._c.assert_fact, "retract": self._c.retract_fact}[kind]
         try:
-            if fact:
-                self._host.assert_fact(self.ruleset_name, message)
-            else:
-                self._host.post(self.ruleset_name, message)
+            state = rs._handle_result(fn(rs._handle, text), text)
         except self._not_handled:
             return False
+        except self._c.error as exc:
+            raise RuntimeError(f"durable_rules rejected {text[:300]}: {exc}") from None
+        errors: list = []
+        rs.do_actions(state, lambda e, _: errors.append(e))
+        if errors and errors[0] is not None:
+            raise RuntimeError(f"durable_rules failed to run an action: {errors[0]}")
         return True
 
-    def _pump(self, done) -> None:
-        """Run actions that `post` left queued (durable returns None when it did not run them)."""
-        for _ in range(1000):
+    def _settle(self, done) -> None:
+        """Make sure the decision's actions ran: durable's `post` returns None when another
+        dispatcher took them, and an action that raised leaves its error in the state."""
+        for _ in range(100):
             if done():
                 return
+            self._check_state()
             self._ruleset.dispatch()
-        state = self._host.get_state(self.ruleset_name, "0")
-        raise RuntimeError(f"durable_rules did not run the action for a decision (state: {state})")
+        raise RuntimeError("durable_rules did not run the action of a decision "
+                           f"(state {self._host.get_state(self.ruleset_name, '0')})")
 
     def _check_state(self) -> None:
         state = self._host.get_state(self.ruleset_name, "0")
-        if "exception" in state:  # an action raised: durable stores it in the session state
+        if "exception" in state:
             message = state.pop("exception")
-            self._host.update_state(self.ruleset_name, {"sid": "0", "exception": None} | state)
+            self._c.delete_state(self._ruleset._handle, "0")  # start the session clean
             raise RuntimeError(f"a durable_rules action failed: {message}")
 
     # -- the interface ----------------------------------------------------------------------
     def hits(self, observation) -> list[str]:
         """Ids of every rule whose condition holds, in spec order (durable fires each once)."""
         with self._lock:
-            return [self.rule_ids[k] for k in self._fire_all(self.event(observation))]
+            self._live()
+            return [self.rule_ids[k] for k in self._fire_all(self._encoders[0](*scalar_inputs(observation)))]
 
-    def _fire_all(self, ev: dict) -> list[int]:
+    def _fire_all(self, body: str) -> list[int]:
         seq = next(self._ids)
-        fact = dict(ev, id=seq, **{_STAGE: 1, _HITS: True})
-        try:
-            if self._post(fact, fact=True):
-                self._host.retract_fact(self.ruleset_name, fact)
-        except self._not_handled:
-            pass
+        fact = f'{{"{_STAGE}":1,"{_HITS}":true,"id":{seq}{body}}}'
+        if self._assert(fact, "fact"):
+            self._assert(fact, "retract")
         return sorted(set(self._hits.pop(seq, [])))  # durable fires once per satisfied `$or` branch
 
     def decide(self, observation) -> Decision:
         with self._lock:
-            if self._closed:
-                raise RuntimeError("this DurableEngine is closed")
-            ev = self.event(observation)
+            self._live()
+            O, I = scalar_inputs(observation)
+            body = self._encoders[0](O, I)
+            self._body = self._encoders[1](O, I) if self.override_ids else ""
+            seq = next(self._ids)
             if self.spec.hit_policy == "UNIQUE":
-                fired = self._fire_all(ev)
+                fired = self._fire_all(body)
                 if len(fired) > 1:
                     raise EngineError(f"rules {self.rule_ids[fired[0]]!r} and {self.rule_ids[fired[1]]!r} "
                                       "both fire under UNIQUE")
                 if not fired:
                     raise self._gap(observation)
-                seq = next(self._ids)
-                k = fired[0]
-                self._selected[seq] = k
+                self._selected[seq] = k = fired[0]
                 if self.override_ids:
-                    self._post({**ev, "id": -seq, _STAGE: 2, "action": self.rule_actions[k]})
-            else:
-                seq = next(self._ids)
-                if not self._post({**ev, "id": seq, _STAGE: 1}):
-                    raise self._gap(observation)
-            if seq not in self._selected or (self.override_ids and seq not in self._overridden):
-                self._check_state()
-                self._pump(lambda: seq in self._selected and (not self.override_ids or seq in self._overridden))
+                    action = json.dumps(self.rule_actions[k])
+                    self._assert(f'{{"{_STAGE}":2,"id":{-seq},"action":{action}{self._body}}}')
+            elif not self._assert(f'{{"{_STAGE}":1,"id":{seq}{body}}}'):
+                raise self._gap(observation)
+            ovr = bool(self.override_ids)
+            self._settle(lambda: seq in self._selected and (not ovr or seq in self._overridden))
             k = self._selected.pop(seq)
             j = self._overridden.pop(seq, None)
         selected = self.rule_actions[k]
@@ -625,6 +715,10 @@ class DurableEngine:
 
     def decide_batch(self, observations: Sequence) -> list[Decision]:
         return [self.decide(o) for o in observations]
+
+    def _live(self) -> None:
+        if self._closed:
+            raise RuntimeError("this DurableEngine is closed")
 
     def close(self) -> None:
         """Free the C ruleset (also done when the engine is garbage collected)."""

@@ -100,6 +100,7 @@ class _Fleet:
 
     def __init__(self, plans: list[AgentPlan], scenario: Scenario, builder: ObservationBuilder):
         self.plans = plans
+        self.index = {p.id: k for k, p in enumerate(plans)}
         self.route = np.array([builder.route_ids.index(p.route_id) for p in plans])
         self.chain = [[builder.wp_ids.index(w) for w in p.waypoints] for p in plans]
         self.desired = np.array([p.desired_speed_mps for p in plans])
@@ -119,7 +120,14 @@ class _Fleet:
         # BlueSky's route lacks the spawn waypoint, so its active index k is chain[k + 1]
         nxt = np.array([self.chain[k][bs.traf.ap.route[i].iactwp + 1] for i, k in enumerate(self.active)], int)
         t = bs.traf
-        return FleetState(ids=self.ids(), route=self.route[act], next_wp=nxt,
+        pos = [bs.traf.ap.route[i].iactwp + 1 for i in range(len(self.active))]
+        W = len(self.chain[0]) and max(max(c) for c in self.chain) + 20
+        rem = np.zeros((len(self.active), W), bool)
+        prev = np.array([self.chain[k][p - 1] for k, p in zip(self.active, pos)])
+        after = np.array([self.chain[k][p + 1] if p + 1 < len(self.chain[k]) else -1 for k, p in zip(self.active, pos)])
+        for r, (k, p) in enumerate(zip(self.active, pos)):
+            rem[r, self.chain[k][p:]] = True
+        return FleetState(remaining=rem, prev_wp=prev, after_wp=after, ids=self.ids(), route=self.route[act], next_wp=nxt,
                           config=[self.plans[k].config for k in self.active],
                           lat=t.lat.copy(), lon=t.lon.copy(), alt=t.alt.copy(), hdg=t.hdg.copy(),
                           tas=t.tas.copy(), gs_north=t.gsnorth.copy(), gs_east=t.gseast.copy(),
@@ -252,7 +260,7 @@ def _record(bs, fleet: _Fleet, builder: ObservationBuilder, monitor: NmacMonitor
         result.nmacs.append(event)
         for agent in event.agents:
             result.outcomes[agent].had_nmac = True
-            fleet.had_nmac[next(k for k in fleet.active if fleet.plans[k].id == agent)] = True
+            fleet.had_nmac[fleet.index[agent]] = True
 
 
 def _exits(bs, fleet: _Fleet, now: float, result: EpisodeResult) -> int:
@@ -265,7 +273,8 @@ def _exits(bs, fleet: _Fleet, now: float, result: EpisodeResult) -> int:
         out.completed, out.exit_time_s = True, now
         out.flight_time_s = now - out.spawn_time_s
     bs.traf.delete(done.tolist())
-    fleet.active = [k for i, k in enumerate(fleet.active) if i not in set(done.tolist())]
+    gone = set(done.tolist())
+    fleet.active = [k for i, k in enumerate(fleet.active) if i not in gone]
     if bs.traf.id != fleet.ids():
         raise RuntimeError("BlueSky's aircraft order diverged from the episode's")
     return len(done)

@@ -1,0 +1,20 @@
+# The shipped default dataset: small enough to build in about a minute on 2 cores.
+# `toolkit build-dataset` (no argument) builds it into out/default.
+name: frisco-default
+description: Frisco scenario draws (4-6 routes, 20-30 drones), rule-labelled, Appendix C prompts
+scenario: ../scenarios/frisco.yaml
+episodes: 6
+seed: 0
+rules: ../../rulespecs/deconfliction.yaml
+rule_parameters: {}            # e.g. {safe_distance_m: 500}; decision_interval_s follows the scenario
+descriptors: ../../rulespecs/descriptors.yaml
+descriptor_overrides: {}
+templates: ../../templates
+record:
+  configs: [X, Y]              # every ownship of both configurations
+  every: 1                     # at every decision step
+splits: {train: 0.7, validation: 0.15, test: 0.15}   # by episode: no episode in two splits
+output:
+  dir: out/default
+  parquet: true
+workers: 0                     # one simulation process per core

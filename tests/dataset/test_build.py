@@ -1,0 +1,179 @@
+"""`toolkit build-dataset` end to end: real BlueSky, the rule engine, datasets on disk."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from datasets import load_from_disk
+from typer.testing import CliRunner
+
+from toolkit.cli import app
+from toolkit.dataset.build import build
+from toolkit.prompts import load_renderer
+from toolkit.rules import load_engine
+from toolkit.spec.observation import Observation
+from toolkit.spec.source import SpecError
+
+ROOT = Path(__file__).resolve().parents[2]
+SPEC = ROOT / "experiments" / "datasets" / "default.yaml"
+SMALL = {"episodes": 3}
+runner = CliRunner()
+
+
+def files_of(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "default"
+    result = build(SPEC, SMALL, out, workers=1, progress=False)
+    return out, result
+
+
+def test_rows_labels_prompts_and_splits(built):
+    out, result = built
+    dd = load_from_disk(str(out))
+    assert set(dd) == {"train", "validation", "test"} and sum(result.counts.values()) > 200
+    manifest = json.loads((out / "manifest.json").read_text())
+    engine = load_engine(ROOT / "rulespecs" / "deconfliction.yaml", manifest["rule_parameters"], seed=manifest["seed"])
+    durable = load_engine(ROOT / "rulespecs" / "deconfliction.yaml", manifest["rule_parameters"],
+                          seed=manifest["seed"], engine="durable")
+    renderer = load_renderer(descriptors=ROOT / "rulespecs" / "descriptors.yaml", templates=ROOT / "templates",
+                             parameters=engine.parameters)
+    episodes = {}
+    for split, ds in dd.items():
+        episodes[split] = set(ds["episode"])
+        obs = [Observation.model_validate_json(o) for o in ds["observation"]]
+        decisions = engine.decide_batch(obs)
+        assert [d.action for d in decisions] == ds["action"]
+        assert [d.rule_id for d in decisions] == ds["rule_id"]
+        assert [d.action for d in durable.decide_batch(obs[:300])] == ds["action"][:300]
+        for row, o in zip(ds.select(range(min(len(ds), 200))), obs):
+            text = renderer.render(o, row["action"])
+            assert row["prompt"] == [{"role": "system", "content": text.system}, {"role": "user", "content": text.user}]
+            assert row["completion"] == [{"role": "assistant", "content": text.response}]
+            assert row["messages"] == row["prompt"] + row["completion"]
+            assert row["target"] == f"The recommended action is: {row['action'].capitalize()}."
+    assert not (episodes["train"] & episodes["validation"] or episodes["train"] & episodes["test"]
+                or episodes["validation"] & episodes["test"])
+    assert all(episodes.values())
+    card = (out / "README.md").read_text()
+    assert "## Determinability" in card and "## Rule firings" in card
+    assert manifest["hashes"]["files"]["rules"] and manifest["versions"]["bluesky-simulator"]
+    ceiling = manifest["determinability"]["train"]["ceiling"]
+    assert 0 < ceiling <= 1
+    assert (out / "parquet" / "train.parquet").is_file()
+
+
+def test_rebuild_is_byte_identical_and_parallel_equal(built, tmp_path):
+    out, _ = built
+    again = tmp_path / "again"
+    build(SPEC, SMALL, again, workers=2, progress=False)
+    a, b = files_of(out), files_of(again)
+    a.pop("simulation.lock.json"), b.pop("simulation.lock.json")
+    assert a.keys() == b.keys()
+    assert [k for k in a if a[k] != b[k]] == []
+
+
+def test_threshold_change_changes_prompts_and_nothing_else(built, tmp_path):
+    out, _ = built
+    base = load_from_disk(str(out))["train"]
+    other = tmp_path / "other"
+    # the shards are the same simulation: reuse them, only labels/prompts are re-derived
+    other.mkdir()
+    for name in ("shards", "simulation.lock.json"):
+        src = out / name
+        (other / name).symlink_to(src, target_is_directory=src.is_dir())
+    # the "unsafe"/"safe" intruder-distance edge (safe_distance_m = 400) moved down to 250 m
+    build(SPEC, {**SMALL, "descriptor_overrides.intruder_distance.edges[1]": 250}, other, workers=1, progress=False)
+    changed = load_from_disk(str(other))["train"]
+    for col in ("episode", "step", "agent_id", "observation", "action", "rule_id", "target"):
+        assert base[col] == changed[col]
+    users = [(p[1]["content"], q[1]["content"]) for p, q in zip(base["prompt"], changed["prompt"])]
+    assert any(a != b for a, b in users)
+
+
+def test_relabel_with_new_rules_without_resimulating(built, tmp_path):
+    out, _ = built
+    new_rules = tmp_path / "wide.yaml"
+    new_rules.write_text((ROOT / "rulespecs" / "deconfliction.yaml").read_text().replace("value: 400", "value: 700"))
+    r = runner.invoke(app, ["relabel", str(out), "--rules", str(new_rules), "--out", str(tmp_path / "re")])
+    assert r.exit_code == 0, r.output
+    base, re = load_from_disk(str(out))["train"], load_from_disk(str(tmp_path / "re"))["train"]
+    assert base["observation"] == re["observation"]
+    engine = load_engine(new_rules)
+    assert re["action"] == [d.action for d in engine.decide_batch(
+        [Observation.model_validate_json(o) for o in re["observation"]])]
+    assert base["action"] != re["action"]
+
+
+def test_render_command_prints_a_sample(built):
+    out, _ = built
+    r = runner.invoke(app, ["render", str(SPEC), "--index", "3", "--set", "episodes=3", "--set",
+                            f"output.dir={out}"])
+    assert r.exit_code == 0, r.output
+    assert "## system" in r.output and "## user" in r.output and "The recommended action is:" in r.output
+
+
+def test_output_folder_of_another_spec_is_refused(built):
+    out, _ = built
+    before = files_of(out)
+    with pytest.raises(SpecError, match="holds data of a different spec"):
+        build(SPEC, {**SMALL, "seed": 5}, out, workers=1, progress=False)
+    assert files_of(out) == before
+
+
+@pytest.mark.parametrize("override, message", [
+    ({"episodes": "many"}, "episodes: Input should be a valid integer"),
+    ({"scenario": "nowhere.yaml"}, "scenario: 'nowhere.yaml' not found"),
+    ({"rule_parameters.safe_distance_m": "far"}, "must be a number"),
+])
+def test_bad_input_fails_before_simulating(tmp_path, override, message):
+    with pytest.raises(SpecError, match=message):
+        build(SPEC, override, tmp_path / "o", workers=1, progress=False)
+    assert not (tmp_path / "o").exists()
+
+
+def test_template_error_fails_before_simulating(tmp_path):
+    tpl = tmp_path / "templates"
+    tpl.mkdir()
+    for p in (ROOT / "templates").iterdir():
+        (tpl / p.name).write_text(p.read_text())
+    (tpl / "user.j2").write_text((tpl / "user.j2").read_text() + "\n{{ ownship.no_such_field }}\n")
+    with pytest.raises(Exception, match="user.j2"):
+        build(SPEC, {"templates": str(tpl)}, tmp_path / "o", workers=1, progress=False)
+    assert not (tmp_path / "o").exists()
+
+
+def test_failing_rule_spec_fails_before_simulating(tmp_path):
+    bad = tmp_path / "gap.yaml"
+    bad.write_text((ROOT / "rulespecs" / "deconfliction.yaml").read_text().replace(
+        "when: not near and threat and not threat_ahead", "when: not near and threat and not threat_ahead and false"))
+    with pytest.raises(SpecError, match="fails `toolkit rules check`"):
+        build(SPEC, {"rules": str(bad)}, tmp_path / "o", workers=1, progress=False)
+
+
+def test_killed_build_resumes_to_the_same_result(built, tmp_path):
+    out, _ = built
+    resumed = tmp_path / "resumed"
+    cmd = [sys.executable, "-m", "toolkit.cli", "build-dataset", str(SPEC), "--out", str(resumed),
+           "--set", "episodes=3", "--workers", "1", "--quiet"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and not list((resumed / "shards").glob("episode-*.json")):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    shards = list((resumed / "shards").glob("episode-*.json"))
+    assert 1 <= len(shards) < 3 and not (resumed / "dataset_dict.json").exists()
+    result = build(SPEC, SMALL, resumed, workers=1, progress=False)
+    assert result.reused == len(shards) and result.simulated == 3 - len(shards)
+    a, b = files_of(out), files_of(resumed)
+    assert [k for k in a if a[k] != b.get(k)] == []

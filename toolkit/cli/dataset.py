@@ -1,0 +1,69 @@
+"""`toolkit build-dataset`, `toolkit render` and `toolkit relabel`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from toolkit.cli import app
+from toolkit.cli.common import Set, friendly
+from toolkit.spec.source import SpecError, parse_overrides
+
+DEFAULT_SPEC = Path(__file__).resolve().parents[2] / "experiments" / "datasets" / "default.yaml"
+
+
+@app.command("build-dataset")
+@friendly
+def build_dataset(spec: Optional[Path] = typer.Argument(None, help="dataset spec (default: the shipped default)"),
+                  out: Optional[Path] = typer.Option(None, help="output folder (default: the spec's output.dir)"),
+                  set_: Optional[list[str]] = Set,
+                  workers: Optional[int] = typer.Option(None, help="simulation processes (default: all cores)"),
+                  quiet: bool = typer.Option(False, help="no progress bar")):
+    """Simulate, label, render and write a Hugging Face dataset from a dataset spec."""
+    from toolkit.dataset.build import build
+
+    spec = spec or DEFAULT_SPEC
+    result = build(spec, parse_overrides(set_), out, workers, progress=not quiet)
+    counts = ", ".join(f"{k} {v}" for k, v in result.counts.items())
+    typer.echo(f"wrote {result.out}: {counts} samples ({result.simulated} episodes simulated, "
+               f"{result.reused} reused) in {result.timing['total_s']:.1f} s")
+
+
+@app.command()
+@friendly
+def render(spec: Path = typer.Argument(..., help="dataset spec (its output folder must be built)"),
+           index: int = typer.Option(0, help="row index within the split"), split: str = "train",
+           set_: Optional[list[str]] = Set):
+    """Print one rendered sample (system, user, response), rendered afresh from its stored observation."""
+    from datasets import load_from_disk
+
+    from toolkit.dataset.build import Plan
+    from toolkit.spec.observation import Observation
+
+    plan = Plan(spec, parse_overrides(set_))
+    folder, renderer = plan.out, plan.renderer
+    if not (folder / "dataset_dict.json").is_file():
+        raise SpecError(f"no built dataset in {folder}: run `toolkit build-dataset {spec}` first")
+    rows = load_from_disk(str(folder))[split]
+    if not 0 <= index < len(rows):
+        raise SpecError(f"index {index} out of range: split {split!r} has {len(rows)} rows")
+    row = rows[index]
+    text = renderer.render(Observation.model_validate_json(row["observation"]), row["action"])
+    typer.echo(f"# {split}[{index}] episode {row['episode']} step {row['step']} agent {row['agent_id']}: "
+               f"{row['action']} by {row['rule_id']}\n\n## system\n{text.system}\n\n## user\n{text.user}\n\n"
+               f"## response\n{text.response}")
+
+
+@app.command()
+@friendly
+def relabel(dataset: Path, rules: Optional[Path] = None, templates: Optional[Path] = None,
+            descriptors: Optional[Path] = None, out: Optional[Path] = None,
+            set_: Optional[list[str]] = typer.Option(None, "--set", help="rule parameter: name=value")):
+    """New labels and prompts from the stored raw observations, without re-simulating."""
+    from toolkit.dataset.relabel import relabel as run
+
+    manifest = run(dataset, out, rules, descriptors, templates, rule_parameters=parse_overrides(set_))
+    typer.echo(f"relabelled {out or dataset}: " + json.dumps(manifest["counts"]))

@@ -1,0 +1,64 @@
+"""The dataset card (README.md next to the data) and the package versions of a manifest."""
+
+from __future__ import annotations
+
+from importlib import metadata
+from typing import Any
+
+import yaml
+
+PACKAGES = ("toolkit", "bluesky-simulator", "durable-rules", "datasets", "pyarrow", "numpy", "jinja2", "pydantic")
+
+
+def package_versions() -> dict[str, str | None]:
+    out = {}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _table(header: list[str], rows: list[list[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def card_text(manifest: dict[str, Any], command: str) -> str:
+    stats = manifest["statistics"]
+    splits = [s for s in ("train", "validation", "test") if s in stats]
+    actions = sorted({a for s in splits for a in stats[s]["actions"]})
+    rules = sorted({r for s in splits for r in stats[s]["rules"]})
+    overrides = sorted({o for s in splits for o in stats[s]["overrides"]})
+    det = manifest["determinability"]
+    parts = [
+        f"# {manifest['name']}\n",
+        f"Built by `{command}`: BlueSky episodes flown by the rule policy, every "
+        "ownship recorded at every decision step, labelled by the compiled rule engine and rendered "
+        "with the declared descriptors and templates. Load with `datasets.load_from_disk(<this folder>)`.\n",
+        "## Splits and labels\n",
+        _table(["split", "episodes", "samples", *actions],
+               [[s, stats[s]["episodes"], stats[s]["samples"], *[stats[s]["actions"].get(a, 0) for a in actions]]
+                for s in splits]),
+        "## Rule firings\n",
+        _table(["rule", *splits], [[r, *[stats[s]["rules"].get(r, 0) for s in splits]] for r in rules]
+               + [[f"override: {o}", *[stats[s]["overrides"].get(o, 0) for s in splits]] for o in overrides]),
+        "## Determinability\n",
+        "Samples grouped by their rendered prompt; a prompt that carries different labels elsewhere "
+        "can at best be answered with its majority label. The ceiling is the highest accuracy any "
+        "model that sees only the prompt can reach.\n",
+        _table(["split", "distinct prompts", "ambiguous prompts", "samples with conflicting labels", "ceiling"],
+               [[s, det[s]["distinct_prompts"], det[s]["ambiguous_prompts"],
+                 det[s]["samples_with_conflicting_labels"],
+                 "n/a" if det[s]["ceiling"] is None else f"{det[s]['ceiling']:.4f}"] for s in splits]),
+        "## Hashes\n",
+        _table(["input", "sha256"], [[k, v] for k, v in sorted(manifest["hashes"]["files"].items())]
+               + [["rows (content)", manifest["hashes"]["content"]]]),
+        "## Spec\n",
+        "```yaml\n" + yaml.safe_dump(manifest["spec"], sort_keys=False) + "```\n",
+        "## Versions\n",
+        _table(["package", "version"], [[k, v] for k, v in manifest["versions"].items()]),
+    ]
+    return "\n".join(parts)

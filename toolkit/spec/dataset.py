@@ -1,0 +1,100 @@
+"""A dataset spec (experiments/datasets/*.yaml): what to simulate, how to label and render it.
+
+Paths are relative to the spec file. `--set key=value` overrides any field; the two
+mappings `rule_parameters` and `descriptor_overrides` also take new keys, so
+`--set rule_parameters.safe_distance_m=500` or
+`--set descriptor_overrides.intruder_distance.edges[1]=300` need no file edit.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from toolkit.spec.source import Source, SpecError, apply_overrides, read_yaml, validate
+
+OPEN_MAPPINGS = ("rule_parameters", "descriptor_overrides")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Splits(_Strict):
+    """Fractions of episodes per split; whole episodes go to one split, so none leaks."""
+
+    train: float = Field(0.8, ge=0, le=1)
+    validation: float = Field(0.1, ge=0, le=1)
+    test: float = Field(0.1, ge=0, le=1)
+
+    @model_validator(mode="after")
+    def _sum(self):
+        if abs(self.train + self.validation + self.test - 1) > 1e-9:
+            raise ValueError("split fractions must add up to 1")
+        return self
+
+
+class Record(_Strict):
+    configs: list[Literal["X", "Y"]] = Field(default_factory=lambda: ["X", "Y"],
+                                             description="record ownships of these configurations")
+    every: int = Field(1, ge=1, description="record every n-th decision step")
+
+
+class Output(_Strict):
+    dir: str = Field(description="output folder, relative to the working directory")
+    parquet: bool = True
+
+
+class DatasetSpec(_Strict):
+    name: str
+    description: str = ""
+    scenario: str
+    episodes: int = Field(ge=1)
+    seed: int = 0
+    rules: str
+    rule_parameters: dict[str, float] = Field(default_factory=dict)
+    descriptors: str
+    descriptor_overrides: dict[str, Any] = Field(default_factory=dict)
+    templates: str
+    decision_interval_s: float | None = Field(None, gt=0, description="None: the scenario's")
+    record: Record = Field(default_factory=Record)
+    splits: Splits = Field(default_factory=Splits)
+    output: Output
+    workers: int = Field(0, ge=0, description="simulation processes; 0 = one per core")
+
+
+class LoadedDatasetSpec:
+    """A validated dataset spec with its paths resolved against the spec's folder."""
+
+    def __init__(self, spec: DatasetSpec, source: Source):
+        self.spec, self.source, self.file = spec, source, Path(source.file)
+        base = self.file.parent
+        for name in ("scenario", "rules", "descriptors", "templates"):
+            path = (base / getattr(spec, name)).resolve()
+            if not path.exists():
+                raise source.error((name,), f"{getattr(spec, name)!r} not found (looked in {base})")
+            setattr(self, name, path)
+
+    def resolved(self) -> dict[str, Any]:
+        """The spec as used, with absolute paths: what the manifest records."""
+        d = self.spec.model_dump()
+        for name in ("scenario", "rules", "descriptors", "templates"):
+            d[name] = str(getattr(self, name))
+        return d
+
+
+def load_dataset_spec(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> LoadedDatasetSpec:
+    source = read_yaml(path)
+    overrides = dict(overrides or {})
+    for key in list(overrides):
+        head, _, rest = key.partition(".")
+        if head in OPEN_MAPPINGS and rest:
+            source.data.setdefault(head, {})[rest] = overrides.pop(key)
+    if overrides:
+        apply_overrides(source, overrides)
+    if not isinstance(source.data, dict):
+        raise SpecError("expected a mapping at the top level", path)
+    return LoadedDatasetSpec(validate(DatasetSpec, source), source)

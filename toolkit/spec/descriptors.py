@@ -1,0 +1,261 @@
+"""Qualitative descriptors (rulespecs/descriptors.yaml): thresholds that turn numbers into words.
+
+The prompts show words, not numbers, so a model can follow the rules only as far as the
+words carry the rules' thresholds. Edges may therefore name rule parameters (`safe_distance_m`,
+`2 * safe_distance_m`) and move with them, and loading checks everything that would make a
+value's word ambiguous or undefined, naming the file, line and field. Finite, strictly
+increasing edges with a declared closure give every number exactly one bin (+-inf fall in
+the outer ones); a NaN is an error, and a null gets the `missing` word or is an error.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import math
+import numbers
+import os
+import re
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from toolkit.files import sha256_text
+from toolkit.spec.source import Source, SpecError, read_yaml, validate
+
+Label = Annotated[str, Field(min_length=1)]
+EDGE = re.compile(r"(?:(?P<k>[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*\*\s*)?(?P<name>[A-Za-z_]\w*)")
+NAME = re.compile(r"[A-Za-z_]\w*")
+KEY = re.compile(r"[A-Za-z_]\w*(?:\.[A-Za-z_]\w*|\[\d+\])*")
+
+
+class DescriptorError(ValueError):
+    """A value a descriptor cannot name: unknown descriptor, NaN, a null without `missing`."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class DescriptorSpec(_Strict):
+    quantity: str = Field(min_length=1, description="what the templates pass, e.g. intruder.distance_m")
+    unit: str = Field(min_length=1)
+    closed: Literal["left", "right"] = Field(description="right: bins (lo, hi]; left: bins [lo, hi)")
+    edges: list[float | str] = Field(min_length=1)
+    labels: list[Label]
+    points: dict[float, Label] = Field(default_factory=dict, description="exact values with their own word")
+    missing: Label | None = Field(None, description="the word for a null value")
+    description: str = ""
+
+
+class DescriptorFile(_Strict):
+    name: str = ""
+    description: str = ""
+    descriptors: dict[str, DescriptorSpec] = Field(min_length=1)
+
+
+def _num(x: float) -> str:
+    return f"{x:g}"
+
+
+@dataclass(frozen=True)
+class Descriptor:
+    """One compiled descriptor: resolved edges, and the word for any value."""
+
+    name: str
+    quantity: str
+    unit: str
+    closed: str
+    edges: tuple[float, ...]
+    edge_text: tuple[str, ...]   # as written: "400", "safe_distance_m", "2 * safe_distance_m"
+    labels: tuple[str, ...]
+    points: tuple[tuple[float, str], ...]
+    missing: str | None
+
+    def _check(self, value: Any) -> None:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise DescriptorError(f"{self.name}: expected a number or null, got {value!r}")
+        if math.isnan(value):
+            raise DescriptorError(f"{self.name}: NaN has no bin")
+
+    def index(self, value: float) -> int:
+        """The bin of a number: right-closed puts an edge value in the bin below it, left-closed above."""
+        self._check(value)
+        return (bisect.bisect_left if self.closed == "right" else bisect.bisect_right)(self.edges, value)
+
+    def _point(self, value: Any) -> tuple[float, str] | None:
+        return next(((p, word) for p, word in self.points if value == p), None)
+
+    def label(self, value: float | None) -> str:
+        if value is None:
+            if self.missing is None:
+                raise DescriptorError(f"{self.name}: no word for a missing value (declare `missing`)")
+            return self.missing
+        point = self._point(value)
+        return point[1] if point else self.labels[self.index(value)]
+
+    def interval(self, k: int) -> str:
+        lo = _num(self.edges[k - 1]) if k > 0 else "-inf"
+        hi = _num(self.edges[k]) if k < len(self.edges) else "+inf"
+        left = "[" if self.closed == "left" and k > 0 else "("
+        right = "]" if self.closed == "right" and k < len(self.edges) else ")"
+        return f"{left}{lo}, {hi}{right}"
+
+    def condition(self, k: int) -> str:
+        """Bin k in terms of the edges as written, e.g. `collision_distance_m < x <= safe_distance_m`."""
+        lo_op, hi_op = ("<", "<=") if self.closed == "right" else ("<=", "<")
+        if k == len(self.edges):
+            text = f"x {'>' if self.closed == 'right' else '>='} {self.edge_text[-1]}"
+        else:
+            text = (f"{self.edge_text[k - 1]} {lo_op} " if k > 0 else "") + f"x {hi_op} {self.edge_text[k]}"
+        holes = [f", x != {_num(p)}" for p, _ in self.points if self.index(p) == k]
+        return text + "".join(holes)
+
+    def where(self, value: float | None) -> tuple[str, str, str]:
+        """(label, interval, condition) of a value: what `toolkit describe` prints."""
+        if value is None:
+            return self.label(None), "missing", "x is null"
+        point = self._point(value)
+        if point:
+            return point[1], f"{{{_num(point[0])}}}", f"x = {_num(point[0])}"
+        k = self.index(value)
+        return self.labels[k], self.interval(k), self.condition(k)
+
+    def bins(self) -> list[tuple[str, str, str]]:
+        """Every (interval, condition, label) row, points and the missing word included."""
+        rows = [(self.interval(k), self.condition(k), word) for k, word in enumerate(self.labels)]
+        rows += [(f"{{{_num(p)}}}", f"x = {_num(p)}", word) for p, word in self.points]
+        return rows + ([("missing", "x is null", self.missing)] if self.missing is not None else [])
+
+
+class DescriptorSet:
+    """All descriptors of one file, compiled against one set of rule parameters."""
+
+    def __init__(self, descriptors: dict[str, Descriptor], file: str, sha256: str):
+        self.descriptors, self.file, self.sha256 = descriptors, file, sha256
+
+    def __getitem__(self, name: str) -> Descriptor:
+        try:
+            return self.descriptors[name]
+        except KeyError:
+            raise DescriptorError(f"unknown descriptor {name!r}; {self.file} declares "
+                                  f"{', '.join(self.descriptors)}") from None
+
+    def __iter__(self):
+        return iter(self.descriptors.values())
+
+    def describe(self, name: str, value: float | None) -> str:
+        return self[name].label(value)
+
+
+def _resolve(source: Source, loc: tuple, edge: float | str, parameters: dict[str, float]) -> float:
+    if not isinstance(edge, str):
+        if not math.isfinite(edge):
+            raise source.error(loc, f"an edge must be finite, got {edge!r}")
+        return float(edge)
+    m = EDGE.fullmatch(edge.strip())
+    if not m:
+        raise source.error(loc, f"an edge is a number, a rule parameter or `k * parameter`, got {edge!r}")
+    if m["name"] not in parameters:
+        raise source.error(loc, f"unknown parameter {m['name']!r}; the rule spec declares "
+                                f"{', '.join(sorted(parameters)) or 'none'}")
+    return float(m["k"] or 1) * parameters[m["name"]]
+
+
+def _key(point: float) -> float | int:
+    """A point's YAML key as written (0, not 0.0), for its line and field name."""
+    return int(point) if point.is_integer() else point
+
+
+def _written(edge: float | str, value: float) -> str:
+    return f"{edge} = {_num(value)}" if isinstance(edge, str) else _num(value)
+
+
+def _compile(source: Source, name: str, spec: DescriptorSpec, parameters: dict[str, float]) -> Descriptor:
+    loc = ("descriptors", name)
+    if not NAME.fullmatch(name):
+        raise source.error(loc, "a descriptor name must be an identifier (templates call it by name)")
+    edges = [_resolve(source, loc + ("edges", k), e, parameters) for k, e in enumerate(spec.edges)]
+    for k in range(1, len(edges)):
+        if edges[k] <= edges[k - 1]:
+            raise source.error(loc + ("edges", k), "edges must be strictly increasing: "
+                               f"{_written(spec.edges[k], edges[k])} is not above "
+                               f"{_written(spec.edges[k - 1], edges[k - 1])}")
+    if len(spec.labels) != len(edges) + 1:
+        raise source.error(loc + ("labels",), f"{len(spec.labels)} labels for {len(edges)} edges; "
+                           f"need {len(edges) + 1}, one per bin")
+    words = [(w, loc + ("labels", k)) for k, w in enumerate(spec.labels)] + \
+        [(w, loc + ("points", _key(p))) for p, w in spec.points.items()] + \
+        ([(spec.missing, loc + ("missing",))] if spec.missing is not None else [])
+    seen: set[str] = set()
+    for word, where in words:
+        if word in seen:
+            raise source.error(where, f"duplicate label {word!r}: two bins would read the same")
+        seen.add(word)
+    for p in spec.points:
+        if not math.isfinite(p):
+            raise source.error(loc + ("points", _key(p)), f"a point must be finite, got {p!r}")
+    return Descriptor(name, spec.quantity, spec.unit, spec.closed, tuple(edges),
+                      tuple(str(e) if isinstance(e, str) else _num(e) for e in spec.edges),
+                      tuple(spec.labels), tuple(sorted(spec.points.items())), spec.missing)
+
+
+def _path(source: Source, key: str) -> list[str | int]:
+    """`intruder_distance.edges[1]` -> ["intruder_distance", "edges", 1], without a leading `descriptors`."""
+    path = [int(p[1:-1]) if p.startswith("[") else p for p in re.findall(r"\[\d+\]|[^.\[]+", key)]
+    path = path[1:] if path[:1] == ["descriptors"] else path
+    if not KEY.fullmatch(key) or len(path) < 2:
+        raise SpecError(f"--set {key}: expected NAME.FIELD or NAME.FIELD[INDEX], e.g. intruder_distance.edges[1]",
+                        source.file, None, key)
+    return path
+
+
+def apply_overrides(source: Source, overrides: dict[str, Any]) -> None:
+    """`{"intruder_distance.edges[1]": 300}` set in place; a leading `descriptors.` is optional.
+
+    Only existing descriptors and list items can be addressed; a descriptor may gain a field
+    (say `missing`), which validation then checks like any other.
+    """
+    for key, value in overrides.items():
+        path = _path(source, key)
+        node, loc = source.data.get("descriptors"), ("descriptors",)
+        for depth, part in enumerate(path):
+            last = depth == len(path) - 1
+            in_list = isinstance(node, list) and isinstance(part, int) and part < len(node)
+            in_dict = isinstance(node, dict) and isinstance(part, str) and (part in node or last)
+            if not (in_list or in_dict):
+                raise source.error(loc, f"--set {key}: no such field")
+            if last:
+                node[part] = value
+            else:
+                node, loc = node[part], loc + (part,)
+
+
+def split_overrides(source: Source, overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(descriptor overrides, the rest): keys that start with `descriptors` or a descriptor's name."""
+    names = set(source.data.get("descriptors") or {}) | {"descriptors"}
+    mine = {k: v for k, v in overrides.items() if re.split(r"[.\[]", k, 1)[0] in names}
+    return mine, {k: v for k, v in overrides.items() if k not in mine}
+
+
+def compile_descriptors(source: Source, parameters: dict[str, float],
+                        overrides: dict[str, Any] | None = None) -> DescriptorSet:
+    """Override, validate and resolve against the rule parameters; the hash is of the overridden data."""
+    if overrides:
+        if not isinstance(source.data.get("descriptors"), dict):
+            raise source.error(("descriptors",), "expected a mapping of descriptors")
+        apply_overrides(source, overrides)
+    spec = validate(DescriptorFile, source)
+    compiled = {name: _compile(source, name, d, parameters) for name, d in spec.descriptors.items()}
+    digest = sha256_text(json.dumps(source.data, sort_keys=True, separators=(",", ":"), default=str))
+    return DescriptorSet(compiled, source.file, digest)
+
+
+def load_descriptors(path: str | os.PathLike, parameters: dict[str, float],
+                     overrides: dict[str, Any] | None = None) -> DescriptorSet:
+    return compile_descriptors(read_yaml(path), parameters, overrides)
+
+
+__all__ = ["Descriptor", "DescriptorError", "DescriptorSet", "compile_descriptors", "load_descriptors",
+           "split_overrides"]

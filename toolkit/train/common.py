@@ -1,0 +1,237 @@
+"""What SFT and GRPO share: checks before training, the model and LoRA, saving a run.
+
+Everything that can be wrong in an experiment (a trainer key, a LoRA target, a column, a
+split, a reward weight) is checked here before any weights load, with the experiment file's
+line in the message.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from toolkit.files import write_atomic, write_json
+from toolkit.spec.experiment import LoadedExperiment, check_keys
+from toolkit.spec.source import SpecError
+
+RESERVED = {
+    "output_dir": "set output_dir at the top level of the experiment, not under trainer",
+    "reward_weights": "reward weights live in the reward spec (components[].weight)",
+}
+LORA_RESERVED = {"base_model_name_or_path": "the base model is model.name (or model.tiny)"}
+
+
+def build_config(loaded: LoadedExperiment, cls, **extra):
+    """The TRL config from `trainer:` (keys checked against `cls`), with output_dir and extras."""
+    check_keys(loaded, "trainer", cls, RESERVED)
+    kwargs = {"seed": loaded.exp.seed, **loaded.exp.trainer, **extra, "output_dir": str(loaded.output_dir)}
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise loaded.error(("trainer",), f"{cls.__name__} rejects these settings: {exc}") from None
+
+
+def lora_config(loaded: LoadedExperiment):
+    from peft import LoraConfig
+
+    check_keys(loaded, "lora", LoraConfig, LORA_RESERVED)
+    kwargs = {"task_type": "CAUSAL_LM", **loaded.exp.lora}
+    try:
+        return LoraConfig(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise loaded.error(("lora",), f"LoraConfig rejects these settings: {exc}") from None
+
+
+# -- dataset ----------------------------------------------------------------------------
+def load_data(loaded: LoadedExperiment, roles: dict[str, tuple[str, ...]]):
+    """The DatasetDict, checked: splits exist, every role's column exists.
+
+    `roles` maps a role (prompt, completion, target, ...) to the experiment locations that ask
+    for it (for the error message). Returns (dataset_dict, {role: column})."""
+    import datasets
+
+    path = loaded.dataset_path
+    if not (path / "dataset_dict.json").is_file():
+        raise loaded.error(("dataset", "path"), f"no saved DatasetDict at {path} (build it with `toolkit build-dataset`)")
+    dd = datasets.load_from_disk(str(path))
+    ds = loaded.exp.dataset
+    for field, split in (("train_split", ds.train_split), ("eval_split", ds.eval_split),
+                         ("split", loaded.exp.evaluation.split)):
+        loc = ("evaluation", "split") if field == "split" else ("dataset", field)
+        if split is not None and split not in dd:
+            raise loaded.error(loc, f"split {split!r} is not in the dataset (has {sorted(dd)})")
+    have = dd[ds.train_split].column_names
+    for role, column in ds.columns.items():
+        if column not in have:
+            raise loaded.error(("dataset", "columns", role),
+                               f"column {column!r} is not in the dataset {path} (has {', '.join(have)})")
+    mapping = {}
+    for role, asked_by in roles.items():
+        column = loaded.column(role)
+        if column not in have:
+            raise loaded.error(asked_by, f"needs the dataset column {column!r} ({role}), which {path} lacks "
+                                         f"(has {', '.join(have)}); map it under dataset.columns.{role}")
+        mapping[role] = column
+    return dd, mapping
+
+
+def select(dataset, mapping: dict[str, str], limit: int | None = None):
+    """Only the columns the trainer needs, renamed to their roles (TRL's names)."""
+    dataset = dataset.select_columns(list(dict.fromkeys(mapping.values())))
+    for role, column in mapping.items():
+        if column != role:
+            if role in dataset.column_names:
+                dataset = dataset.remove_columns(role)
+            dataset = dataset.rename_column(column, role) if column in dataset.column_names \
+                else dataset.add_column(role, dataset[mapping[role]])
+    if limit is not None and limit < len(dataset):
+        dataset = dataset.select(range(limit))
+    return dataset
+
+
+def read_manifest(path: Path) -> dict | None:
+    f = Path(path) / "manifest.json"
+    return json.loads(f.read_text()) if f.is_file() else None
+
+
+def ceiling(path: Path, split: str) -> float | None:
+    """The dataset card's determinability ceiling for `split`: manifest.json's `determinability`
+    (at the top or one level down), else the README.md front matter's."""
+    manifest = read_manifest(path) or {}
+    sections = [manifest.get("determinability")] + [v.get("determinability") for v in manifest.values()
+                                                      if isinstance(v, dict)]
+    card = Path(path) / "README.md"
+    if card.is_file():
+        text = card.read_text(encoding="utf-8")
+        if text.startswith("---"):
+            try:
+                front = yaml.safe_load(text.split("---", 2)[1]) or {}
+                sections.append(front.get("determinability"))
+            except yaml.YAMLError:
+                pass
+    for sec in sections:
+        if isinstance(sec, dict) and isinstance(sec.get(split), dict) and "ceiling" in sec[split]:
+            return float(sec[split]["ceiling"])
+        if isinstance(sec, dict) and isinstance(sec.get(split), (int, float)):
+            return float(sec[split])
+    return None
+
+
+# -- model --------------------------------------------------------------------------------
+def model_source(loaded: LoadedExperiment, dd) -> str:
+    """A hub id / folder, or the tiny model built from the dataset (into output_dir/base_model)."""
+    tiny = loaded.exp.model.tiny
+    if tiny is None:
+        return loaded.model_source()
+    from toolkit.train.tiny import build_tiny
+
+    if tiny.tokenizer_split not in dd:
+        raise loaded.error(("model", "tiny", "tokenizer_split"), f"split {tiny.tokenizer_split!r} is not in the dataset")
+    return str(build_tiny(dd[tiny.tokenizer_split], tiny, loaded.output_dir / "base_model"))
+
+
+def check_lora_targets(loaded: LoadedExperiment, source: str, lora) -> None:
+    """Every LoRA target (and module to save) must name a module of the model; checked on an
+    empty (meta-device) copy built from the config, so no weights load for it."""
+    import torch
+    from transformers import AutoConfig, AutoModelForCausalLM
+
+    config = AutoConfig.from_pretrained(source, revision=loaded.exp.model.revision)
+    with torch.device("meta"):
+        skeleton = AutoModelForCausalLM.from_config(config)
+    leaves = {name.rsplit(".", 1)[-1] for name, _ in skeleton.named_modules() if name}
+    full = {name for name, _ in skeleton.named_modules() if name}
+    kinds = sorted({n.rsplit(".", 1)[-1] for n, m in skeleton.named_modules() if isinstance(m, torch.nn.Linear)})
+    for field in ("target_modules", "modules_to_save"):
+        value = loaded.exp.lora.get(field)
+        if value is None or isinstance(value, str):  # a regex or "all-linear": peft checks it
+            if isinstance(value, str) and value != "all-linear":
+                import re
+                if not any(re.fullmatch(value, n) for n in full):
+                    raise loaded.error(("lora", field), f"the pattern {value!r} matches no module of "
+                                                        f"{type(skeleton).__name__}")
+            continue
+        for i, name in enumerate(value):
+            if name not in leaves and name not in full:
+                raise loaded.error(("lora", field, i), f"the model ({type(skeleton).__name__}) has no module "
+                                                       f"{name!r}; its linear layers are {', '.join(kinds)}")
+
+
+def load_model(loaded: LoadedExperiment, source: str):
+    """Model and tokenizer, the same way for a hub model and the tiny one."""
+    import torch
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    spec = loaded.exp.model
+    dtype = spec.dtype if spec.dtype == "auto" else getattr(torch, spec.dtype)
+    kwargs: dict[str, Any] = {"dtype": dtype, "revision": spec.revision}
+    if spec.attn_implementation:
+        kwargs["attn_implementation"] = spec.attn_implementation
+    tokenizer = AutoTokenizer.from_pretrained(source, revision=spec.revision)
+    if tokenizer.chat_template is None:
+        raise loaded.error(("model",), f"the tokenizer of {source} has no chat template; the prompts are conversations")
+    model = AutoModelForCausalLM.from_pretrained(source, **kwargs)
+    return model, tokenizer
+
+
+def last_checkpoint(loaded: LoadedExperiment) -> str | None:
+    from transformers.trainer_utils import get_last_checkpoint
+
+    out = loaded.output_dir
+    return get_last_checkpoint(str(out)) if loaded.exp.resume and out.is_dir() else None
+
+
+# -- saving ------------------------------------------------------------------------------
+def versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {"python": sys.version.split()[0]}
+    for pkg in ("torch", "transformers", "trl", "peft", "datasets", "tokenizers", "accelerate"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def save_inputs(loaded: LoadedExperiment, config, source: str, extra_files: dict[str, Path] | None = None) -> None:
+    """Before training: the resolved experiment and TRL config, the dataset manifest and card."""
+    out = loaded.output_dir
+    out.mkdir(parents=True, exist_ok=True)
+    resolved = loaded.resolved()
+    write_atomic(out / "experiment.yaml", f"# resolved from {loaded.file}\n" + yaml.safe_dump(resolved, sort_keys=False))
+    write_json(out / "trainer_config.json", config.to_dict())
+    data = loaded.dataset_path
+    manifest = read_manifest(data)
+    if manifest is not None:
+        write_json(out / "dataset_manifest.json", manifest)
+    if (data / "README.md").is_file():
+        shutil.copyfile(data / "README.md", out / "dataset_card.md")
+    for name, path in (extra_files or {}).items():
+        shutil.copyfile(path, out / name)
+    write_json(out / "run.json", {"stage": loaded.exp.stage, "experiment": str(Path(loaded.file).resolve()),
+                                  "base_model": source, "adapter": "adapter", "dataset": str(data),
+                                  "versions": versions()})
+
+
+def save_outputs(loaded: LoadedExperiment, trainer) -> Path:
+    """After training: the adapter (with the tokenizer) and the log history."""
+    out = loaded.output_dir
+    adapter = out / "adapter"
+    trainer.save_model(str(adapter))
+    write_json(out / "log_history.json", trainer.state.log_history)
+    return adapter
+
+
+def quiet_env() -> None:
+    os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+
+
+__all__ = ["build_config", "ceiling", "check_lora_targets", "last_checkpoint", "load_data", "load_model",
+           "lora_config", "model_source", "save_inputs", "save_outputs", "select", "SpecError"]

@@ -14,6 +14,7 @@ import gc
 import math
 import sys
 import textwrap
+import time
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -307,6 +308,28 @@ def test_parameters_overrides_reach_the_ruleset(request):
         assert d.decide(obs) == load_engine(path, {"safe_distance_m": 800}).decide(obs)
 
 
+def test_numbers_durable_cannot_parse_are_encoded_exactly(request, shipped):
+    """durable's parser rejects `1e-09` and reads `1e+20`-sized digits as int64: tiny and
+    huge values (in events and in the ruleset's constants) must still compare exactly."""
+    from toolkit.rules.durable import _number
+    for v in (1e-9, 5e-324, -2.5e-7, 1e16, 1.2345678901234567e22, 123.456, -0.0):
+        assert float(_number(v)) == v and "e" not in _number(v) and "." in _number(v)
+    native, durable = shipped
+    own, intr = (native.compiled.spec.examples.defaults[k] for k in ("ownship", "intruder"))
+    for speed, dist in ((1e-9, 1e-9), (3e-300, 1e17), (30.0, 2.5e-8)):
+        obs = Observation.model_validate({"ownship": {**own, "speed_mps": speed, "dist_to_next_wpt_m": dist},
+                                          "intruders": [{**intr, "distance_m": dist, "speed_mps": speed}]})
+        assert durable.decide(obs) == native.decide(obs) and durable.hits(obs) == native.hits(obs)
+    path = request.config.rootpath / "rulespecs" / "deconfliction.yaml"
+    sets = {"collision_distance_m": 1e-7, "safe_distance_m": 2.5e-5}
+    with load_engine(path, sets, engine="durable") as tiny:
+        native = load_engine(path, sets)
+        for d in (1e-8, 1e-7, 2e-7, 2.5e-5, 3e-5):
+            obs = Observation.model_validate({"ownship": {**own, "dist_to_next_wpt_m": d},
+                                              "intruders": [{**intr, "distance_m": d}]})
+            assert tiny.decide(obs) == native.decide(obs) and tiny.hits(obs) == native.hits(obs)
+
+
 def test_many_decisions_one_session(shipped):
     """3000+ decisions (more than durable's 1024 live sessions) without growth or crash."""
     native, durable = shipped
@@ -364,6 +387,35 @@ def test_actions_left_to_another_dispatcher_or_failing_are_recovered(shipped):
         durable._ruleset._actions[name] = action
     assert [durable.decide(o) for o in cases] == [native.decide(o) for o in cases]
     assert "exception" not in durable._host.get_state(durable.ruleset_name, "0")
+
+
+BIG_SPEC = textwrap.dedent("""\
+    name: many alternatives
+    parameters: {s: {value: 400, unit: m}}
+    features:
+      a: any(i.distance_m <= s and i.ahead and i.same_route for i in intruders)
+      b: any(i.distance_m <= s + 10 and i.ahead and not i.same_route for i in intruders)
+      c: any(i.speed_mps <= 10 and i.ahead and i.same_route for i in intruders)
+      d: any(i.dist_to_next_wpt_m <= s and not i.ahead and i.same_route for i in intruders)
+    rules:
+      - {id: r1, when: not a and not b and not c and not d, then: hold}
+      - {id: r2, when: 'true', then: accelerate}
+    """)
+
+
+def test_conditions_with_many_alternatives_stay_fast(tmp_path):
+    """`not a and not b and not c and not d` has 65,536 alternatives in DNF, which takes
+    durable_rules seconds per event; such sub-conditions are computed natively instead."""
+    path = tmp_path / "big.yaml"
+    path.write_text(BIG_SPEC)
+    native = load_engine(path)
+    with load_engine(path, engine="durable") as durable:
+        assert len(durable.precomputed) == 3 and all(t.startswith("not any(") for t in durable.precomputed)
+        batch = random_observations(300, seed=5)
+        t = time.perf_counter()
+        assert durable.decide_batch(batch) == native.decide_batch(batch)
+        assert time.perf_counter() - t < 10
+        assert {d.rule_id for d in native.decide_batch(batch)} == {"r1", "r2"}
 
 
 def test_a_gap_is_an_engine_error(tmp_path, shipped):

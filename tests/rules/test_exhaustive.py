@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from toolkit.rules import load_engine
-from toolkit.rules.analysis import analyse, table_rows
+from toolkit.rules.analysis import analyse, candidates, table_rows
 from toolkit.rules.codegen import coin_value
 from toolkit.spec.observation import Observation
 
@@ -140,8 +140,14 @@ def test_second_spec_unique_with_ttc(tmp_path):
         expect = "decelerate" if any(t < 20 for t in ttcs) else \
             "accelerate" if obs.ownship.speed_mps + 2 < obs.ownship.desired_speed_mps else "hold"
         assert native.decide(obs).action == expect == durable.decide(obs).action == cell.action
-    # a null time to collision (never meet) is in some witness, and counts as not closing
-    assert any(i.get("time_to_collision_s") is None for c in result.cells for i in c.witness["intruders"])
+    # a null time to collision (never meet) is swept too, and counts as not closing
+    ttc = candidates(native)[1]["time_to_collision_s"]
+    assert any(t != t for t in ttc) and 20.0 in ttc
+    never = Observation.model_validate({**result.cells[0].witness, "intruders": [
+        {**result.cells[0].witness["intruders"][0], "time_to_collision_s": None}]}) \
+        if result.cells[0].witness["intruders"] else None
+    if never is not None:
+        assert native.decide(never).rule_id != "brake" and durable.decide(never) == native.decide(never)
 
 
 def test_gap_is_reported_with_a_counterexample(tmp_path):

@@ -25,12 +25,13 @@ import numpy as np
 from toolkit.rules.codegen import MISSING, batch_inputs, coin_value, compile_batch, compile_scalar, scalar_inputs
 from toolkit.rules.engine import Engine
 from toolkit.spec.expr import BOOL, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, Expr
-from toolkit.spec.observation import Observation
+from toolkit.spec.observation import Intruder, Observation
 
 SAMPLES = 200_000
 NONNEGATIVE = {"dist_to_next_wpt_m", "distance_m", "speed_mps", "min_speed_mps", "max_speed_mps",
                "desired_speed_mps", "accel_mps2", "sensing_range_m", "time_to_collision_s", "alt_m"}
 POSITIVE = {"accel_mps2", "sensing_range_m"}
+NULLABLE = {f for f, info in Intruder.model_fields.items() if "Optional" in str(info.annotation) or "None" in str(info.annotation)}
 BASE_OWNSHIP = dict(id="A01", type="generic", config="X", lat=33.15, lon=-96.82, alt_m=121.92, heading_deg=0.0,
                     speed_mps=20.0, min_speed_mps=0.0, max_speed_mps=40.0, accel_mps2=1.5,
                     desired_speed_mps=25.0, route_id="R1", next_wpt_id="WP1", next_wpt_type="Intersection",
@@ -234,7 +235,9 @@ def candidates(engine: Engine, rounds: int = 2) -> tuple[dict[str, list], dict[s
                 if f in POSITIVE:
                     table[f] = {v for v in table[f] if v > 0} or {1.0}
     _coin_ids(engine, own, intr, base)
-    return ({f: sorted(v) for f, v in own.items()}, {f: sorted(v) for f, v in intr.items()}, base)
+    # a nullable field (time to collision: null = never meet) also takes the missing value
+    return ({f: sorted(v) for f, v in own.items()},
+            {f: sorted(v) + ([math.nan] if f in NULLABLE else []) for f, v in intr.items()}, base)
 
 
 def _around(roots: list[float]) -> list[float]:

@@ -103,12 +103,11 @@ class _Gen:
                     body = " & ".join(f"_np.broadcast_to({g(c, var)}, M.shape)" for c in conds[1:])
                     elt = f"_np.broadcast_to({g(gen.elt, var)}, M.shape)"
                     guard = f"(M & {body})" if body else "M"
-                    return f"({guard} & {elt}).any(axis=1)" if fn == "any" else \
-                        f"(~{guard} | {elt}).all(axis=1)"
+                    return f"_any2({guard} & {elt})" if fn == "any" else f"_all2(~{guard} | {elt})"
                 ifs = "".join(f" if {g(c, var)}" for c in conds[1:])
                 return f"{fn}({g(gen.elt, var)} for _I in I if _I is not MISSING{ifs})"
             if fn == "len":
-                return ("M.sum(axis=1)[:, None]" if loop else "M.sum(axis=1)") if b else "sum(1 for _I in I if _I is not MISSING)"
+                return ("_len2(M)[:, None]" if loop else "_len2(M)") if b else "sum(1 for _I in I if _I is not MISSING)"
             args = [g(a, loop) for a in node.args]
             if fn == "coin":
                 return f"_coin({', '.join(args)}, {'None' if loop else self.where})" if b else f"_coin({', '.join(args)})"
@@ -146,8 +145,22 @@ def compile_batch(exprs: dict[str, Expr], scope: Scope, seed: int) -> dict[str, 
         out[rows] = [coin_value(seed, x, y) for x, y in zip(a[rows], b[rows])]
         return out
 
-    env = {"_np": np, "_coin": coin, "_seq_and": _seq_and}
+    env = {"_np": np, "_coin": coin, "_seq_and": _seq_and, "_any2": _any2, "_all2": _all2,
+           "_len2": _len2}
     return _compile(exprs, scope, _Gen(True), env)
+
+
+def _any2(v: np.ndarray) -> np.ndarray:
+    """Reduce over the two intruder slots; column ops are ~25x faster than .any(axis=1)."""
+    return v[:, 0] | v[:, 1]
+
+
+def _all2(v: np.ndarray) -> np.ndarray:
+    return v[:, 0] & v[:, 1]
+
+
+def _len2(m: np.ndarray) -> np.ndarray:
+    return m[:, 0].astype(np.int8) + m[:, 1]
 
 
 def _seq_and(where, parts):

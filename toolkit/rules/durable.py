@@ -135,6 +135,18 @@ def _or(*parts):
     return FALSE if not out else out[0] if len(out) == 1 else ("or", out)
 
 
+DNF_LIMIT = 128
+
+
+def _dnf(f) -> int:
+    """How many alternatives (conjunctions) the formula has in disjunctive normal form."""
+    if f[0] == "and":
+        return math.prod(_dnf(x) for x in f[1])
+    if f[0] == "or":
+        return sum(_dnf(x) for x in f[1])
+    return 1
+
+
 def _test(field: str, op: str, rhs) -> tuple:
     """An atomic durable test `field op rhs` (rhs: a constant or a durable operand)."""
     return ("test", {field: rhs} if op == "==" else {_DOP[op]: {field: rhs}})
@@ -142,6 +154,23 @@ def _test(field: str, op: str, rhs) -> tuple:
 
 def _flag(field: str, value: bool) -> tuple:
     return _test(field, "==", value)
+
+
+def _referenced(obj) -> set[str]:
+    """Event fields a durable JSON condition reads (keys that are not operators, and $m refs)."""
+    out: set[str] = set()
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if k == "$m" and isinstance(v, str):
+                out.add(v)
+                continue
+            if not k.startswith("$") and k not in ("all", "m", "pri"):
+                out.add(k)
+            out |= _referenced(v)
+    elif isinstance(obj, list):
+        for v in obj:
+            out |= _referenced(v)
+    return out
 
 
 def _to_json(f) -> dict:
@@ -215,14 +244,31 @@ class _Translator:
 
     def __init__(self, compiled: CompiledSpec, scope: Scope, fields: _Fields, seed: int):
         self.compiled, self.scope, self.fields, self.seed = compiled, scope, fields, seed
-        self.precomputed: list[str] = []  # texts of what Python computes, for documentation
 
     # -- booleans ---------------------------------------------------------------------------
     def cond(self, node: ast.AST, pol: bool, env: dict[str, int]):
-        """Formula true exactly when `node` (a condition) evaluates to `pol` natively."""
+        """Formula true exactly when `node` (a condition) evaluates to `pol` natively.
+
+        durable_rules' matching time grows with the number of alternatives of a condition
+        (its disjunctive normal form: 65,536 of them take seconds per event), so a
+        sub-condition with more than DNF_LIMIT alternatives is computed natively instead."""
+        f = self._cond(node, pol, env)
+        if _dnf(f) > DNF_LIMIT and not isinstance(node, ast.BoolOp):  # BoolOps split below
+            f = self.precompute(node, pol, env)
+        return f
+
+    def _cond(self, node: ast.AST, pol: bool, env: dict[str, int]):
         if isinstance(node, ast.BoolOp):
-            parts = [self.cond(v, pol, env) for v in node.values]
-            return (_and if isinstance(node.op, ast.And) == pol else _or)(*parts)
+            parts = [[v, self.cond(v, pol, env)] for v in node.values]
+            combine = _and if isinstance(node.op, ast.And) == pol else _or
+            f = combine(*[p for _, p in parts])
+            while _dnf(f) > DNF_LIMIT:  # the largest operand goes native until it fits
+                big = max(parts, key=lambda p: _dnf(p[1]))
+                if _dnf(big[1]) == 1:  # too many plain operands: all of it goes native
+                    return self.precompute(node, pol, env)
+                big[1] = self.precompute(big[0], pol, env)
+                f = combine(*[p for _, p in parts])
+            return f
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
             return self.cond(node.operand, not pol, env)
         if isinstance(node, ast.Constant):
@@ -404,8 +450,6 @@ class _Translator:
         text = ast.unparse(tree)
         expr = Expr(text, tree, BOOL, set())
         fn = compile_scalar({"_p": expr}, self.scope, self.seed)["_p"]
-        if text not in self.precomputed:
-            self.precomputed.append(text)
         if "action" in self.scope.extra and any(isinstance(n, ast.Name) and n.id == "action" for n in ast.walk(tree)):
             # it reads the selected action, which only durable's stage 2 knows: one field per
             # possible action, and durable picks the one of the event's `action`
@@ -489,8 +533,6 @@ class DurableEngine:
         ovr = _Translator(compiled, compiled.override_scope, self._fields[1], seed)
         self._conditions = {r.id: sel.cond(e.tree, True, {}) for r, e in compiled.rules}
         self._override_conditions = {r.id: ovr.cond(e.tree, True, {}) for r, e in compiled.overrides}
-        self.precomputed = sel.precomputed + [t for t in ovr.precomputed if t not in sel.precomputed]
-        self.fields = [list(f.specs) for f in self._fields]  # each stage's fields besides _stage, id, action
         self._lock = threading.RLock()
         self._ids = itertools.count(1)
         self._body = ""  # the stage-2 fields of the observation being decided, as JSON
@@ -499,6 +541,15 @@ class DurableEngine:
         self._hits: dict[int, list[int]] = {}
 
         self.definition = self._definition()  # the JSON ruleset given to durable (no actions)
+        # fields of sub-conditions that later went native as a whole are not posted
+        used = [_referenced({k: v for k, v in self.definition.items() if k[0] == stage}) for stage in "ro"]
+        self.fields = [[n for n in f.specs if n in u] for f, u in zip(self._fields, used)]  # + _stage, id, action
+        self.precomputed = []  # the texts of what Python computes for durable
+        for f, names in zip(self._fields, self.fields):
+            for n in names:
+                text = f.specs[n][1].split(" @action=")[0] if f.specs[n][0] == "pre" else None
+                if text and text not in self.precomputed:
+                    self.precomputed.append(text)
         digest = hashlib.sha256(json.dumps(self.definition, sort_keys=True).encode()).hexdigest()[:10]
         self.ruleset_name = f"toolkit_{_safe(self.spec.name)}_{digest}_{next(_COUNTER)}"
         rules = copy.deepcopy(self.definition)
@@ -566,7 +617,8 @@ class DurableEngine:
     def _values(self, observation, fields: _Fields):
         O, I = scalar_inputs(observation)
         out = []
-        for name, spec in fields.specs.items():
+        for name in self.fields[self._fields.index(fields)]:
+            spec = fields.specs[name]
             kind = spec[0]
             if kind == "own" or kind == "intr":
                 v = O[spec[1]] if kind == "own" else I[spec[1]][spec[2]]
@@ -598,7 +650,8 @@ class DurableEngine:
         env: dict[str, Any] = {"_num": _num_field, "_str": json.dumps, "_MISSING": MISSING, "_P": self.parameters}
         lines, parts = [], []  # parts: `"name":{vN}` with every value computed into vN first
         tf = '"true" if {} else "false"'
-        for n, (name, spec) in enumerate(fields.specs.items()):
+        for n, name in enumerate(self.fields[stage - 1]):
+            spec = fields.specs[name]
             kind, var = spec[0], f"v{n}"
             if kind in ("own", "intr", "known"):
                 src = fields.specs[spec[1]] if kind == "known" else spec

@@ -101,10 +101,12 @@ class Engine:
             F[name] = np.broadcast_to(fn(O, I, M, self.parameters, F, {}), (n,))
         return F
 
-    def _hit_matrix(self, O, I, M, F) -> np.ndarray:
+    def _hit_columns(self, O, I, M, F) -> list[np.ndarray]:
         n = len(M)
-        cols = [np.broadcast_to(fn(O, I, M, self.parameters, F, {}), (n,)) for fn in self._rules["b"].values()]
-        return np.stack(cols, axis=1) if cols else np.zeros((n, 0), bool)
+        return [np.broadcast_to(fn(O, I, M, self.parameters, F, {}), (n,)) for fn in self._rules["b"].values()]
+
+    def _hit_matrix(self, O, I, M, F) -> np.ndarray:
+        return np.stack(self._hit_columns(O, I, M, F), axis=1)
 
     def decide_batch(self, observations: Sequence) -> list[Decision]:
         if len(observations) == 0:
@@ -116,16 +118,19 @@ class Engine:
         """Decide from columns (see codegen.batch_inputs): arrays of action, rule id, selected, override."""
         n = len(M)
         F = self._batch_features(O, I, M)
-        H = self._hit_matrix(O, I, M, F)
-        count = H.sum(axis=1)
-        if (count == 0).any():
-            r = int(np.argmax(count == 0))
+        cols = self._hit_columns(O, I, M, F)
+        first = np.full(n, -1, dtype=np.int16)
+        for k in range(len(cols) - 1, -1, -1):  # column ops: far cheaper than argmax over a stacked matrix
+            first = np.where(cols[k], np.int16(k), first)
+        if (first < 0).any():
+            r = int(np.argmax(first < 0))
             raise EngineError(f"no rule fires for row {r} (ownship {O['id'][r]!r}); run `toolkit rules check`")
-        if self.spec.hit_policy == "UNIQUE" and (count > 1).any():
-            r = int(np.argmax(count > 1))
-            both = [self.rule_ids[k] for k in np.flatnonzero(H[r])]
-            raise EngineError(f"rules {both} all fire under UNIQUE for row {r}")
-        first = H.argmax(axis=1)
+        if self.spec.hit_policy == "UNIQUE":
+            count = np.sum(cols, axis=0, dtype=np.int16)
+            if (count > 1).any():
+                r = int(np.argmax(count > 1))
+                both = [self.rule_ids[k] for k in range(len(cols)) if cols[k][r]]
+                raise EngineError(f"rules {both} all fire under UNIQUE for row {r}")
         selected = np.array(self.rule_actions, dtype=object)[first]
         action = selected.copy()
         override = np.full(n, None, dtype=object)

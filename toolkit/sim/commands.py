@@ -12,7 +12,7 @@ from toolkit.spec.scenario import Scenario
 
 
 def waypoint_commands(scenario: Scenario) -> list[str]:
-    """DEFWPT every airspace waypoint, so routes (and a replay GUI) show the declared names."""
+    """DEFWPT every airspace waypoint, so a replay GUI shows the declared names."""
     return [f"DEFWPT {wid} {w.lat:.6f} {w.lon:.6f} FIX" for wid, w in scenario.airspace.waypoints.items()]
 
 
@@ -23,7 +23,10 @@ def tas_to_cas_kts(tas_mps: float, alt_m: float) -> float:
 
 
 def spawn_commands(plan: AgentPlan, scenario: Scenario) -> list[str]:
-    """CRE at the route's first waypoint heading for the second, at the desired speed, then its route."""
+    """CRE at the route's first waypoint heading for the second, at the desired speed, then its route.
+
+    ADDWPT takes coordinates, not the DEFWPT names: a name is looked up in the whole
+    navigation database, ~20 ms per waypoint."""
     from bluesky.tools import geo
 
     airspace = scenario.airspace
@@ -33,7 +36,8 @@ def spawn_commands(plan: AgentPlan, scenario: Scenario) -> list[str]:
     cfg = scenario.configurations[plan.config]
     alt = f"{airspace.altitude_ft:g}"
     return [f"CRE {plan.id} {cfg.bluesky_type} {first.lat:.6f} {first.lon:.6f} {float(heading) % 360:.2f} "
-            f"{alt} {cas:.3f}"] + [f"ADDWPT {plan.id} {w} {alt}" for w in plan.waypoints[1:]]
+            f"{alt} {cas:.3f}"] + [f"ADDWPT {plan.id} {airspace.waypoints[w].lat:.6f} {airspace.waypoints[w].lon:.6f} {alt}"
+                            for w in plan.waypoints[1:]]
 
 
 def speed_command(agent_id: str, tas_mps: float, alt_m: float) -> str:

@@ -20,7 +20,7 @@ from typing import Callable, Mapping, Optional
 import numpy as np
 
 from toolkit.sim import session
-from toolkit.sim.commands import spawn_commands, waypoint_commands
+from toolkit.sim.commands import spawn_commands
 from toolkit.sim.draw import AgentPlan, draw_agents
 from toolkit.sim.nmac import NmacEvent, NmacMonitor
 from toolkit.sim.observe import FleetState, ObservationBuilder
@@ -160,8 +160,6 @@ def run_episode(scenario: Scenario, seed: int,
     result = EpisodeResult(scenario.name, scenario.digest, seed, plans,
                            {p.id: AgentOutcome(p.id, p.route_id, p.config, policy_name[p.id], p.spawn_time_s)
                             for p in plans})
-    for line in waypoint_commands(scenario):
-        session.command(line)
     builder = ObservationBuilder(scenario)
     monitor = NmacMonitor(sim.nmac_horizontal_m.value, sim.nmac_vertical_m.value)
     fleet = _Fleet(plans, scenario, builder)
@@ -205,8 +203,10 @@ def _spawn(bs, fleet: _Fleet, k: int, scenario: Scenario, result: EpisodeResult,
         session.command(line)
     i = bs.traf.ntraf - 1
     route = bs.traf.ap.route[i]
-    if bs.traf.id[i] != plan.id or list(route.wpname) != list(plan.waypoints[1:]):
-        raise RuntimeError(f"BlueSky did not take {plan.id}'s route {plan.waypoints}: {route.wpname}")
+    want = [(round(w.lat, 6), round(w.lon, 6)) for w in map(scenario.airspace.waypoints.get, plan.waypoints[1:])]
+    got = [(round(la, 6), round(lo, 6)) for la, lo in zip(route.wplat, route.wplon)]
+    if bs.traf.id[i] != plan.id or got != want:
+        raise RuntimeError(f"BlueSky did not take {plan.id}'s route {plan.waypoints}: {got}")
     bs.traf.perf.declare(i, fleet.vmin[k], fleet.vmax[k], fleet.accel[k])
     fleet.active.append(k)
     result.trajectories[plan.id] = [(now, float(bs.traf.lat[i]), float(bs.traf.lon[i]),

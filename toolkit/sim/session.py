@@ -6,6 +6,8 @@ workdir (settings.cfg, the 16 MB nav cache, output/) lives in the user cache --
 $TOOLKIT_CACHE/bluesky, else $XDG_CACHE_HOME/toolkit/bluesky, else ~/.cache/toolkit/bluesky
 -- never in the current directory or the repo. The first start builds the nav cache
 (~8 s) under a file lock, so workers starting together neither race nor rebuild it.
+BlueSky runs with its plugins off (the stock config enables AREA and DATAFEED, whose
+socket thread a headless simulation has no use for).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import contextlib
 import fcntl
 import io
 import os
+from importlib import resources
 from pathlib import Path
 
 _started = False
@@ -42,7 +45,10 @@ def start() -> None:
     with open(wd / "init.lock", "w") as lock, _quiet():
         fcntl.flock(lock, fcntl.LOCK_EX)
         import bluesky as bs
-        bs.init(mode="sim", detached=True, workdir=str(wd))
+        config = wd / "toolkit.cfg"
+        stock = (resources.files("bluesky.resources") / "default.cfg").read_text()
+        config.write_text(stock + "\n# toolkit.sim.session: no plugins\nenabled_plugins = []\n")
+        bs.init(mode="sim", detached=True, workdir=str(wd), configfile=str(config))
         # Only now: bluesky.tools.geo picks its compiled functions at init.
         from toolkit.sim import perf
         perf.install()

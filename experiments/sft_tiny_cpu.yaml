@@ -12,10 +12,12 @@ model:
     num_attention_heads: 4
     num_key_value_heads: 2
     intermediate_size: 256
-    vocab_size: 1024
+    vocab_size: 1024               # byte-level BPE trained on the train split's prompts and responses
+    initializer_range: 0.1         # random weights; Qwen2's 0.02 gives a base LoRA can hardly steer
+    embedding_std: 0.25            # so that normed states x embeddings can reach confident logits
     seed: 0
 dataset:
-  path: ../data/default            # `toolkit build-dataset` output (relative to this file)
+  path: ../out/default             # `toolkit build-dataset` output (relative to this file)
   train_split: train
   eval_split: validation
   columns: {prompt: prompt, completion: completion, action: action, target: target}
@@ -27,14 +29,14 @@ lora:                              # the paper's adapter, unchanged
 trainer:
   learning_rate: 3.0e-3            # a random-initialised base learns from the adapter alone: 30x the paper's 1e-4
   num_train_epochs: 1
-  max_steps: 300                   # caps the epoch: minutes on 2 cores
+  max_steps: 400                   # caps the epoch: about 5 minutes on 2 shared cores
   per_device_train_batch_size: 16
   optim: adamw_torch
   lr_scheduler_type: cosine
   warmup_steps: 0.05               # a float < 1 is a fraction of the steps
   max_length: 1024                 # the whole prompt fits; truncation would cut the completion
   bf16: false                      # CPU: full precision
-  gradient_checkpointing: false    # TRL's default is true; a tiny model needs no memory savings
+  activation_checkpointing: false  # TRL's default is true; a tiny model needs no memory savings
   logging_steps: 10
   save_steps: 100
   save_total_limit: 2
@@ -49,3 +51,4 @@ evaluation:
   max_new_tokens: 10
 output_dir: ../runs/sft_tiny_cpu
 seed: 0
+torch_threads: 1                   # on 2 cores shared with other work, 1 thread is 2-10x faster than 2

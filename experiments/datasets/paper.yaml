@@ -1,9 +1,9 @@
 # Paper scale (Section 4: "over 38K state-action samples"): the same pipeline as default.yaml
-# with enough episodes for ~38K samples.
+# with enough episodes for ~38K samples (~1,750 samples per episode).
 name: frisco-paper
 description: Paper-scale Frisco dataset (~38K samples)
 scenario: ../scenarios/frisco.yaml
-episodes: 40
+episodes: 22
 seed: 0
 rules: ../../rulespecs/deconfliction.yaml
 descriptors: ../../rulespecs/descriptors.yaml

@@ -132,7 +132,7 @@ def test_output_folder_of_another_spec_is_refused(built):
 @pytest.mark.parametrize("override, message", [
     ({"episodes": "many"}, "episodes: Input should be a valid integer"),
     ({"scenario": "nowhere.yaml"}, "scenario: 'nowhere.yaml' not found"),
-    ({"rule_parameters.safe_distance_m": "far"}, "must be a number"),
+    ({"rule_parameters.safe_distance_m": "far"}, "rule_parameters.safe_distance_m: Input should be a valid number"),
 ])
 def test_bad_input_fails_before_simulating(tmp_path, override, message):
     with pytest.raises(SpecError, match=message):

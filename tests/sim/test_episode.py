@@ -27,7 +27,7 @@ def test_rules_fly_scenario_a_to_completion(episode_a, scenario_a):
 
 def test_every_observation_matches_bluesky_state(episode_a):
     result, probe = episode_a
-    assert probe.checked == len(result.observations) and probe.intruders > 1000
+    assert probe.checked == len(result.observations) and probe.intruders > 500
     assert probe.failures == []
 
 

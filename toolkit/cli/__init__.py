@@ -10,3 +10,4 @@ app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_
 from toolkit.cli import dataset, rules  # noqa: E402,F401  (registers commands)
 from toolkit.cli import describe  # noqa: E402,F401
 from toolkit.cli import simulate  # noqa: E402,F401
+from toolkit.cli import train  # noqa: E402,F401  (train, plot-training, reward)

@@ -79,16 +79,18 @@ def to_dataset_dict(rows_by_split: dict[str, list[dict]], fingerprint_seed: str)
 
     feats = features()
     out = {}
-    for split in SPLITS:
-        rows = rows_by_split.get(split, [])
-        table = pa.Table.from_pylist(rows, schema=feats.arrow_schema) if rows else feats.arrow_schema.empty_table()
-        out[split] = Dataset(table, fingerprint=f"{fingerprint_seed[:16]}-{split}")
-        out[split] = out[split].cast(feats) if out[split].features != feats else out[split]
+    for split in SPLITS:  # an empty split cannot be loaded back by datasets, so it is left out
+        if rows_by_split.get(split):
+            table = pa.Table.from_pylist(rows_by_split[split], schema=feats.arrow_schema)
+            out[split] = Dataset(table, fingerprint=f"{fingerprint_seed[:16]}-{split}")
     return DatasetDict(out)
 
 
 def save(dd, folder: Path, parquet: bool) -> None:
     """Save next to the target and swap in, so a crash never leaves a half-written dataset."""
+    from datasets.utils.logging import disable_progress_bar
+
+    disable_progress_bar()
     tmp = folder / ".assemble.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     dd.save_to_disk(str(tmp / "hf"))
@@ -96,6 +98,8 @@ def save(dd, folder: Path, parquet: bool) -> None:
         (tmp / "hf" / "parquet").mkdir()
         for split, ds in dd.items():
             ds.to_parquet(str(tmp / "hf" / "parquet" / f"{split}.parquet"))
+    for split in set(SPLITS) - set(dd):  # a split of an earlier build that is now empty
+        shutil.rmtree(folder / split, ignore_errors=True)
     for entry in sorted((tmp / "hf").iterdir()):
         target = folder / entry.name
         if target.is_dir():
@@ -130,6 +134,8 @@ def determinability(rows: Iterable[dict]) -> dict[str, Any]:
 def statistics(rows_by_split: dict[str, list[dict]]) -> dict[str, Any]:
     stats = {}
     for split, rows in rows_by_split.items():
+        if not rows:
+            continue
         stats[split] = {
             "samples": len(rows), "episodes": len({r["episode"] for r in rows}),
             "actions": dict(sorted(Counter(r["action"] for r in rows).items())),

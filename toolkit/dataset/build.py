@@ -134,6 +134,7 @@ def assemble(plan: Plan, timing: dict[str, float]) -> dict[str, int]:
         "name": s.name, "spec": plan.loaded.resolved(), "seed": s.seed, "episodes": s.episodes,
         "episode_splits": {str(e): name for e, name in sorted(split.items())},
         "simulation": plan.simulation, "rule_parameters": plan.engine.parameters,
+        "rule_overrides": plan.rule_parameters,
         "descriptor_overrides": s.descriptor_overrides, "files": files},
         s.output.parquet, f"toolkit build-dataset {plan.loaded.file}")
     timing["write_s"] = time.perf_counter() - t

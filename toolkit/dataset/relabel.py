@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from toolkit.dataset.assemble import SPLITS, label_and_render, publish
+from toolkit.dataset.assemble import label_and_render, publish
 from toolkit.files import sha256_file
 from toolkit.prompts import load_renderer
 from toolkit.rules import load_engine
@@ -33,14 +33,15 @@ def relabel(dataset: str | Path, out: str | Path | None = None, rules: str | Pat
     old = json.loads(manifest_path.read_text())
     spec = old["spec"]
     rules = Path(rules or spec["rules"])
-    params = {**old["rule_parameters"], **(rule_parameters or {})}
+    # the build's explicit overrides (e.g. the scenario's decision interval), not the old file's values
+    params = {**old["rule_overrides"], **(rule_parameters or {})}
     engine = load_engine(rules, {k: v for k, v in params.items() if k in _parameters(rules)}, seed=old["seed"])
     renderer = load_renderer(descriptors=descriptors or spec["descriptors"], templates=templates or spec["templates"],
                              parameters=engine.parameters,
                              overrides=descriptor_overrides or old.get("descriptor_overrides") or None)
     dd = load_from_disk(str(dataset))
     by_split = {}
-    for split in SPLITS:
+    for split in dd:
         raw = [{**{k: r[k] for k in RAW}, "observation": json.loads(r["observation"])}
                for r in dd[split].select_columns(list(RAW))]
         by_split[split] = label_and_render(raw, engine, renderer)
@@ -50,7 +51,7 @@ def relabel(dataset: str | Path, out: str | Path | None = None, rules: str | Pat
     manifest = {**{k: old[k] for k in ("name", "seed", "episodes", "episode_splits", "simulation")},
                 "spec": {**spec, "rules": str(rules), "descriptors": str(descriptors or spec["descriptors"]),
                          "templates": str(templates or spec["templates"])},
-                "rule_parameters": engine.parameters, "descriptor_overrides": descriptor_overrides or {},
+                "rule_parameters": engine.parameters, "rule_overrides": params, "descriptor_overrides": descriptor_overrides or {},
                 "relabelled_from": old["hashes"]["content"], "files": files}
     return publish(out, by_split, manifest, parquet, f"toolkit relabel {dataset}")
 

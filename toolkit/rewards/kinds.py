@@ -25,6 +25,7 @@ import json
 from typing import Any, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic_core import PydanticCustomError
 from rapidfuzz.distance import Levenshtein
 
 
@@ -34,7 +35,7 @@ class _Params(BaseModel):
 
 def _num(v):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ValueError("must be a number")
+        raise PydanticCustomError("number", "must be a number")
     return v
 
 
@@ -80,7 +81,7 @@ class FormatParams(_Params):
     def _g(cls, v):
         v = _num(v)
         if v < 1:
-            raise ValueError("gamma must be >= 1 (the paper's range [1, inf))")
+            raise PydanticCustomError("range", "gamma must be >= 1 (the paper's range [1, inf))")
         return v
 
 

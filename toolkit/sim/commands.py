@@ -35,9 +35,9 @@ def spawn_commands(plan: AgentPlan, scenario: Scenario) -> list[str]:
     cas = tas_to_cas_kts(plan.desired_speed_mps, airspace.altitude_m)
     cfg = scenario.configurations[plan.config]
     alt = f"{airspace.altitude_ft:g}"
+    route = [airspace.waypoints[w] for w in plan.waypoints[1:]]
     return [f"CRE {plan.id} {cfg.bluesky_type} {first.lat:.6f} {first.lon:.6f} {float(heading) % 360:.2f} "
-            f"{alt} {cas:.3f}"] + [f"ADDWPT {plan.id} {airspace.waypoints[w].lat:.6f} {airspace.waypoints[w].lon:.6f} {alt}"
-                            for w in plan.waypoints[1:]]
+            f"{alt} {cas:.3f}"] + [f"ADDWPT {plan.id} {w.lat:.6f} {w.lon:.6f} {alt}" for w in route]
 
 
 def speed_command(agent_id: str, tas_mps: float, alt_m: float) -> str:

@@ -120,14 +120,7 @@ class _Fleet:
         # BlueSky's route lacks the spawn waypoint, so its active index k is chain[k + 1]
         nxt = np.array([self.chain[k][bs.traf.ap.route[i].iactwp + 1] for i, k in enumerate(self.active)], int)
         t = bs.traf
-        pos = [bs.traf.ap.route[i].iactwp + 1 for i in range(len(self.active))]
-        W = len(self.chain[0]) and max(max(c) for c in self.chain) + 20
-        rem = np.zeros((len(self.active), W), bool)
-        prev = np.array([self.chain[k][p - 1] for k, p in zip(self.active, pos)])
-        after = np.array([self.chain[k][p + 1] if p + 1 < len(self.chain[k]) else -1 for k, p in zip(self.active, pos)])
-        for r, (k, p) in enumerate(zip(self.active, pos)):
-            rem[r, self.chain[k][p:]] = True
-        return FleetState(remaining=rem, prev_wp=prev, after_wp=after, ids=self.ids(), route=self.route[act], next_wp=nxt,
+        return FleetState(ids=self.ids(), route=self.route[act], next_wp=nxt,
                           config=[self.plans[k].config for k in self.active],
                           lat=t.lat.copy(), lon=t.lon.copy(), alt=t.alt.copy(), hdg=t.hdg.copy(),
                           tas=t.tas.copy(), gs_north=t.gsnorth.copy(), gs_east=t.gseast.copy(),
@@ -171,15 +164,18 @@ def run_episode(scenario: Scenario, seed: int,
         while next_plan < len(plans) and plans[next_plan].spawn_time_s <= now + 1e-9:
             _spawn(bs, fleet, next_plan, scenario, result, now)
             next_plan += 1
-        if policies and fleet.active and step % sim.decision_steps == 0:
-            _decide(bs, fleet, policies, builder, step, now, sim.decision_interval_s,
-                    record_observations, result, timing)
+        if step % sim.decision_steps == 0:
+            if policies and fleet.active:
+                _decide(bs, fleet, policies, builder, step, now, sim.decision_interval_s,
+                        record_observations, result, timing)
             if progress:
                 progress(now, len(fleet.active), left)
         t0 = time.perf_counter()
         bs.sim.step()
         timing["bluesky_s"] += time.perf_counter() - t0
         step += 1
+        if float(bs.sim.simt) <= now:
+            raise RuntimeError(f"BlueSky's clock is stuck at {now} s")
         now = float(bs.sim.simt)
         t0 = time.perf_counter()
         _record(bs, fleet, builder, monitor, policy_name, now, result)

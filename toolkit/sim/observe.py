@@ -48,9 +48,6 @@ class FleetState:
     desired: np.ndarray      # m/s
     last_action: list[str]
     had_nmac: np.ndarray     # bool
-    remaining: np.ndarray = None
-    prev_wp: np.ndarray = None
-    after_wp: np.ndarray = None
 
 
 class ObservationBuilder:
@@ -107,16 +104,9 @@ class ObservationBuilder:
         ttc = self.time_to_nmac(s)
         # candidates[i, j]: j converges on i's next waypoint and is within i's sensing range
         sensing = np.array([self.configs[c].sensing_range_m for c in s.config])
-        import os
-        ahead = to_wp[:, s.next_wp].T < d_next[:, None]      # [i, j]: j nearer i's waypoint
-        if os.environ.get("VARIANT"):
-            conv = s.remaining[:, s.next_wp].T
-            onleg = (s.prev_wp[None, :] == s.next_wp[:, None]) & (s.next_wp[None, :] == s.after_wp[:, None])
-            candidate = (conv | onleg) & (dist <= sensing[:, None])
-            ahead = (ahead & conv) | onleg
-        else:
-            candidate = self.route_has[s.route][:, s.next_wp].T & (dist <= sensing[:, None])
+        candidate = self.route_has[s.route][:, s.next_wp].T & (dist <= sensing[:, None])
         np.fill_diagonal(candidate, False)
+        ahead = to_wp[:, s.next_wp].T < d_next[:, None]      # [i, j]: j nearer i's waypoint
         order = np.argsort(np.where(candidate, dist, np.inf), axis=1, kind="stable")[:, :2]
 
         common = self._common(s, d_next)

@@ -76,10 +76,14 @@ def setup_commands(dt_s: float) -> list[str]:
 
 
 def reset(dt_s: float) -> None:
-    """Clear traffic, time and user waypoints; reset() puts DT back to 0.05 s, so re-issue it."""
+    """Clear traffic, time and user waypoints; reset() puts DT back to 0.05 s, so re-issue it.
+
+    The clock is started explicitly: BlueSky leaves INIT only once traffic exists, and
+    an episode whose first spawn is later would otherwise step a frozen clock."""
     start()
     import bluesky as bs
     with _quiet():
         bs.sim.reset()
+    bs.sim.op()
     for line in setup_commands(dt_s):
         command(line)

@@ -44,7 +44,10 @@ class TinySpec(_Strict):
     vocab_size: int = Field(1024, ge=300, description="BPE vocabulary target (256 bytes + specials + merges)")
     max_position_embeddings: int = 2048
     tie_word_embeddings: bool = True
-    initializer_range: float = Field(0.02, gt=0, description="std of the random weights (Qwen2's default)")
+    initializer_range: float = Field(
+        0.1, gt=0, description="std of the random weights. Qwen2's 0.02 leaves a frozen random base with near-"
+                               "uniform attention that LoRA barely steers (measured: 0.52 validation accuracy "
+                               "after 150 SFT steps); 0.1 reaches 0.97 in 400 steps, 0.2 is worse again")
     embedding_std: float | None = Field(
         0.25, gt=0, description="std of the (tied) token embeddings; None: initializer_range. Logits are "
                                 "normed hidden states (length ~sqrt(hidden)) times embeddings, so with 0.02 a "

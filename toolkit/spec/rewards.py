@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic_core import PydanticCustomError
 
 from toolkit.spec.rules import load_rulespec
 from toolkit.spec.source import Source, SpecError, read_yaml, validate
@@ -34,7 +35,7 @@ class _Strict(BaseModel):
 
 def _number(v: Any) -> Any:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ValueError("must be a number")
+        raise PydanticCustomError("number", "must be a number")
     return v
 
 

@@ -92,6 +92,7 @@ def action_accuracy(model, tokenizer, dataset, parser, method: str = "both", bat
             scores = score_responses(model, tokenizer, prompts, [list(c.values()) for c in cands], batch_size)
             picked = [list(c)[max(range(len(s)), key=s.__getitem__)] for c, s in zip(cands, scores)]
             result["score"] = _summary(picked, labels)
+            result["score"]["logprob_sum"] = sum(map(sum, scores))  # a fingerprint of the model's outputs
     finally:
         model.train(was_training)
     result["accuracy"] = result["generate" if method in ("generate", "both") else "score"]["accuracy"]

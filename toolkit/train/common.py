@@ -59,7 +59,8 @@ def load_data(loaded: LoadedExperiment, roles: dict[str, tuple[str, ...]]):
     path = loaded.dataset_path
     if not (path / "dataset_dict.json").is_file():
         raise loaded.error(("dataset", "path"), f"no saved DatasetDict at {path} (build it with `toolkit build-dataset`)")
-    dd = datasets.load_from_disk(str(path))
+    # in memory: TRL's tokenizing `map`s would otherwise write cache files into the dataset folder
+    dd = datasets.load_from_disk(str(path), keep_in_memory=True)
     ds = loaded.exp.dataset
     for field, split in (("train_split", ds.train_split), ("eval_split", ds.eval_split),
                          ("split", loaded.exp.evaluation.split)):
@@ -83,16 +84,15 @@ def load_data(loaded: LoadedExperiment, roles: dict[str, tuple[str, ...]]):
 
 def select(dataset, mapping: dict[str, str], limit: int | None = None):
     """Only the columns the trainer needs, renamed to their roles (TRL's names)."""
-    dataset = dataset.select_columns(list(dict.fromkeys(mapping.values())))
-    for role, column in mapping.items():
-        if column != role:
-            if role in dataset.column_names:
-                dataset = dataset.remove_columns(role)
-            dataset = dataset.rename_column(column, role) if column in dataset.column_names \
-                else dataset.add_column(role, dataset[mapping[role]])
+    columns = list(dict.fromkeys(mapping.values()))
     if limit is not None and limit < len(dataset):
         dataset = dataset.select(range(limit))
-    return dataset
+    dataset = dataset.select_columns(columns)
+    if len(columns) == len(mapping):  # one column per role: rename in place
+        return dataset.rename_columns({c: r for r, c in mapping.items() if c != r}) \
+            if any(c != r for r, c in mapping.items()) else dataset
+    return dataset.map(lambda row: {r: row[c] for r, c in mapping.items()}, remove_columns=columns,
+                       keep_in_memory=True)
 
 
 def read_manifest(path: Path) -> dict | None:
@@ -142,7 +142,10 @@ def check_lora_targets(loaded: LoadedExperiment, source: str, lora) -> None:
     import torch
     from transformers import AutoConfig, AutoModelForCausalLM
 
-    config = AutoConfig.from_pretrained(source, revision=loaded.exp.model.revision)
+    try:
+        config = AutoConfig.from_pretrained(source, revision=loaded.exp.model.revision)
+    except (OSError, ValueError) as exc:
+        raise loaded.error(("model",), f"cannot load the model config of {source!r}: {exc}".split("\n")[0]) from None
     with torch.device("meta"):
         skeleton = AutoModelForCausalLM.from_config(config)
     leaves = {name.rsplit(".", 1)[-1] for name, _ in skeleton.named_modules() if name}
@@ -178,6 +181,22 @@ def load_model(loaded: LoadedExperiment, source: str):
         raise loaded.error(("model",), f"the tokenizer of {source} has no chat template; the prompts are conversations")
     model = AutoModelForCausalLM.from_pretrained(source, **kwargs)
     return model, tokenizer
+
+
+def check_output_dir(loaded: LoadedExperiment) -> None:
+    """A run resumes only the same experiment: refuse checkpoints of another model, adapter or dataset."""
+    from transformers.trainer_utils import get_last_checkpoint
+
+    out = loaded.output_dir
+    previous = out / "experiment.yaml"
+    if not (loaded.exp.resume and out.is_dir() and previous.is_file() and get_last_checkpoint(str(out))):
+        return
+    old = yaml.safe_load(previous.read_text()) or {}
+    new = loaded.resolved()
+    for key in ("stage", "model", "lora", "dataset"):
+        if old.get(key) != new.get(key):
+            raise loaded.error((key,), f"{out} holds checkpoints of a run with another {key} ({old.get(key)!r}); "
+                                       "use another output_dir, or --set resume=false to start over")
 
 
 def last_checkpoint(loaded: LoadedExperiment) -> str | None:

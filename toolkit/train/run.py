@@ -59,6 +59,7 @@ def prepare(experiment: str | os.PathLike, overrides: dict[str, Any] | None, sta
         raise loaded.error(("evaluation", "split"), "the accuracy evaluation needs `rewards:` (a reward spec) for "
                                                     "its action parser; or set evaluation.split: null")
     config = common.build_config(loaded, config_cls, **extra)
+    common.check_output_dir(loaded)
     lora = common.lora_config(loaded)
     eval_roles = {r: ("evaluation",) for r in EVAL_ROLES} if exp.evaluation.split is not None else {}
     data, mapping = common.load_data(loaded, {**eval_roles, **roles})

@@ -1,0 +1,295 @@
+"""What `toolkit evaluate` may be asked to evaluate, resolved and checked before anything runs.
+
+One command-line item names one model (one row of Table 2, one column group of Table 3):
+
+    rules                             the rule engine itself (the sanity row)
+    experiments/sft_tiny_cpu.yaml     a trained experiment: its run's adapter on its base model
+    runs/sft_tiny_cpu                 a run folder (run.json + adapter/), the same thing
+    runs/sft_tiny_cpu/adapter         a LoRA adapter folder: on the base its adapter_config.json names
+    runs/sft_tiny_cpu/base_model      a model folder (config.json): the base model alone
+    Qwen/Qwen2.5-Math-7B              a hub id (must be loadable: cached, or a hub within reach)
+    BASE+ADAPTER                      an adapter on an explicitly given base (checked to match)
+    LABEL=ANY_OF_THE_ABOVE            the row's label (default: SFT/GRPO for runs, Base for bases)
+
+Prompts must be rendered exactly as in training, so each model carries the dataset manifest it
+was trained on (a run's dataset_manifest.json); a base model has none and uses the evaluated
+dataset's (offline) or the shipped defaults (closed loop, unless --dataset is given).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_RULES = ROOT / "rulespecs" / "deconfliction.yaml"
+DEFAULT_DESCRIPTORS = ROOT / "rulespecs" / "descriptors.yaml"
+DEFAULT_TEMPLATES = ROOT / "templates"
+DEFAULT_REWARDS = ROOT / "rulespecs" / "rewards.yaml"
+HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
+
+
+class ModelError(ValueError):
+    """A model item that cannot be evaluated (printed as one `error:` line by the CLI)."""
+
+
+@dataclass
+class ModelRef:
+    """One model to evaluate, everything resolved: no weights loaded yet."""
+
+    label: str
+    kind: str                          # "rules" | "llm"
+    item: str                          # as given on the command line / in the spec
+    base: str | None = None            # from_pretrained argument of the base model
+    adapter: Path | None = None        # LoRA adapter folder
+    manifest: dict[str, Any] | None = None   # dataset manifest the model was trained on
+    manifest_from: str | None = None
+    rules: Path | None = None          # rule spec (kind rules)
+    rewards: Path = DEFAULT_REWARDS    # reward spec whose parser reads generations
+    notes: list[str] = field(default_factory=list)
+
+    def describe(self) -> str:
+        if self.kind == "rules":
+            return f"{self.label}: rule engine {self.rules}"
+        return f"{self.label}: {self.base}" + (f" + LoRA {self.adapter}" if self.adapter else "")
+
+
+def _read_json(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _looks_like_path(text: str) -> bool:
+    if text.startswith((".", "/", "~")) or text.endswith((".yaml", ".yml")) or text.count("/") > 1:
+        return True
+    head = text.split("/", 1)[0]
+    return "/" in text and Path(head).exists()   # runs/nope: `runs` is here, so it is a path
+
+
+def _split_item(item: str) -> tuple[str | None, str, str | None]:
+    label, sep, rest = item.partition("=")
+    if not sep or "/" in label or not label:
+        label, rest = None, item
+    base, plus, adapter = rest.partition("+")
+    return label, base, (adapter if plus else None)
+
+
+def _experiment_run(path: Path) -> tuple[Path, str]:
+    """A trained experiment's run folder and stage."""
+    from toolkit.spec.experiment import load_experiment
+
+    loaded = load_experiment(path)
+    return loaded.output_dir, loaded.exp.stage
+
+
+def _from_run(run: Path, ref: ModelRef, stage: str | None) -> None:
+    info = _read_json(run / "run.json")
+    if info is None:
+        raise ModelError(f"{ref.item}: {run} holds no run.json: not a finished training run "
+                         f"(train it first with `toolkit train ...`)")
+    adapter = run / (info.get("adapter") or "adapter")
+    if not (adapter / "adapter_config.json").is_file():
+        raise ModelError(f"{ref.item}: the run {run} has no saved adapter at {adapter} (training did not finish?)")
+    ref.base, ref.adapter = str(info["base_model"]), adapter
+    ref.manifest = _read_json(run / "dataset_manifest.json")
+    ref.manifest_from = str(run / "dataset_manifest.json") if ref.manifest else None
+    rewards = _run_rewards(run)   # the run's rewards.yaml copy names its rule spec relatively: use the original
+    if rewards is not None:
+        ref.rewards = rewards
+    ref.label = ref.label or (stage or info.get("stage") or run.name).upper()
+
+
+def _run_rewards(run: Path) -> Path | None:
+    f = run / "experiment.yaml"
+    if not f.is_file():
+        return None
+    import yaml
+    try:
+        path = (yaml.safe_load(f.read_text()) or {}).get("rewards")
+    except yaml.YAMLError:
+        return None
+    return Path(path) if path and Path(path).is_file() else None
+
+
+def _same_base(a: str, b: str) -> bool:
+    """Is base `a` the same model as base `b`? The same string, folder, or identical local builds."""
+    if a == b:
+        return True
+    pa, pb = Path(os.path.expanduser(a)), Path(os.path.expanduser(b))
+    if pa.is_dir() and pb.is_dir():
+        if pa.resolve() == pb.resolve():
+            return True
+        ca, cb = _read_json(pa / "config.json"), _read_json(pb / "config.json")
+        ta, tb = _read_json(pa / "tiny_build.json"), _read_json(pb / "tiny_build.json")
+        if ta and tb:   # tiny builds: same spec and training text -> same files
+            return ta.get("key") == tb.get("key")
+        wa, wb = pa / "model.safetensors", pb / "model.safetensors"
+        if ca == cb and wa.is_file() and wb.is_file():
+            from toolkit.files import sha256_file
+            return sha256_file(wa) == sha256_file(wb)
+        return False
+    return False
+
+
+def check_adapter_base(adapter: Path, base: str) -> None:
+    cfg = _read_json(Path(adapter) / "adapter_config.json")
+    if cfg is None:
+        raise ModelError(f"{adapter} is not a LoRA adapter folder (no adapter_config.json)")
+    trained_on = cfg.get("base_model_name_or_path")
+    if trained_on and not _same_base(str(trained_on), str(base)):
+        raise ModelError(f"the adapter {adapter} was trained on the base model {trained_on!r}, not on {base!r} "
+                         f"(adapter_config.json base_model_name_or_path); give its own base")
+
+
+def _check_base(ref: ModelRef) -> None:
+    base = str(ref.base)
+    p = Path(os.path.expanduser(base))
+    if p.exists():
+        if not (p / "config.json").is_file():
+            raise ModelError(f"{ref.item}: {base} is not a model folder (no config.json)")
+        ref.base = str(p.resolve())
+        return
+    if _looks_like_path(base) or not HUB_ID.match(base):
+        raise ModelError(f"{ref.item}: model path {base} does not exist")
+    try:   # a hub id: its config must be reachable (cache or hub) before anything runs
+        from transformers import AutoConfig
+        AutoConfig.from_pretrained(base)
+    except Exception as exc:  # noqa: BLE001 - any failure means we cannot run it
+        raise ModelError(f"{ref.item}: {base!r} is neither a local folder nor a loadable hub model "
+                         f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})") from None
+
+
+def resolve_model(item: str, base_dir: Path | None = None) -> ModelRef:
+    """One command-line / spec item -> ModelRef, with every path and the adapter's base checked."""
+    label, first, adapter = _split_item(item.strip())
+    ref = ModelRef(label=label or "", kind="llm", item=item)
+
+    def path(text: str) -> Path:
+        p = Path(os.path.expanduser(text))
+        return p if p.is_absolute() or base_dir is None else (base_dir / p)
+
+    if first in ("rules", "rule-engine") or (first.endswith((".yaml", ".yml")) and _is_rulespec(path(first))):
+        if adapter:
+            raise ModelError(f"{item}: the rule engine takes no adapter")
+        ref.kind, ref.label = "rules", ref.label or "Rules"
+        ref.rules = DEFAULT_RULES if first in ("rules", "rule-engine") else path(first).resolve()
+        return ref
+    p = path(first)
+    if first.endswith((".yaml", ".yml")):
+        if not p.is_file():
+            raise ModelError(f"{item}: experiment file {p} does not exist")
+        run, stage = _experiment_run(p)
+        if not run.is_dir():
+            raise ModelError(f"{item}: the experiment's output_dir {run} does not exist: train it first "
+                             f"(`toolkit train {stage} {first}`)")
+        _from_run(run, ref, stage)
+    elif p.is_dir() and (p / "run.json").is_file():
+        _from_run(p, ref, None)
+    elif p.is_dir() and (p / "adapter_config.json").is_file():
+        cfg = _read_json(p / "adapter_config.json") or {}
+        ref.adapter, ref.base = p, cfg.get("base_model_name_or_path")
+        if not ref.base:
+            raise ModelError(f"{item}: {p}/adapter_config.json names no base_model_name_or_path; give BASE+ADAPTER")
+        ref.manifest = _read_json(p.parent / "dataset_manifest.json")
+        ref.manifest_from = str(p.parent / "dataset_manifest.json") if ref.manifest else None
+        ref.label = ref.label or p.parent.name.upper()
+    elif p.exists() or _looks_like_path(first):
+        if not p.exists():
+            raise ModelError(f"{item}: model path {first} does not exist")
+        ref.base, ref.label = str(p), ref.label or "Base"
+    else:
+        ref.base, ref.label = first, ref.label or "Base"
+    if adapter:   # BASE+ADAPTER: an explicit base for an adapter (or a run's adapter)
+        if ref.adapter is not None:
+            raise ModelError(f"{item}: {first} is already an adapter or a run; give BASE+ADAPTER")
+        ap = path(adapter)
+        if ap.is_dir() and (ap / "run.json").is_file():
+            info = _read_json(ap / "run.json") or {}
+            ap = ap / (info.get("adapter") or "adapter")
+        if not (ap / "adapter_config.json").is_file():
+            raise ModelError(f"{item}: adapter path {adapter} does not exist or holds no adapter_config.json")
+        ref.adapter = ap
+        ref.manifest = _read_json(ap.parent / "dataset_manifest.json")
+        ref.manifest_from = str(ap.parent / "dataset_manifest.json") if ref.manifest else None
+        ref.label = label or ap.parent.name.upper()
+    _check_base(ref)
+    if ref.adapter is not None:
+        check_adapter_base(ref.adapter, ref.base)
+    return ref
+
+
+def _is_rulespec(p: Path) -> bool:
+    if not p.is_file():
+        return False
+    import yaml
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError:
+        return False
+    return isinstance(data, dict) and "rules" in data and "stage" not in data and "models" not in data
+
+
+def resolve_models(items: list[str], base_dir: Path | None = None) -> list[ModelRef]:
+    if not items:
+        raise ModelError("name at least one model (rules, an experiment, a run, an adapter or a model)")
+    refs = [resolve_model(i, base_dir) for i in items]
+    seen: dict[str, int] = {}
+    for r in refs:   # labels name rows and files: make them unique
+        seen[r.label] = seen.get(r.label, 0) + 1
+        if seen[r.label] > 1:
+            r.label = f"{r.label}-{seen[r.label]}"
+    return refs
+
+
+# -- the prompt side of a model: renderer, parser, rule parameters -----------------------
+@dataclass
+class PromptSetup:
+    descriptors: Path
+    templates: Path
+    rule_parameters: dict[str, Any]
+    descriptor_overrides: dict[str, Any]
+    rules: Path
+    seed: int
+    source: str
+
+    def renderer(self):
+        from toolkit.prompts import load_renderer
+        return load_renderer(descriptors=self.descriptors, templates=self.templates,
+                             parameters=self.rule_parameters, overrides=self.descriptor_overrides or None)
+
+    def template_hashes(self) -> dict[str, str]:
+        return self.renderer().hashes()
+
+
+def prompt_setup(manifest: dict | None, source: str = "manifest") -> PromptSetup:
+    """Descriptors, templates and rule parameters as trained: from a dataset manifest, or the defaults."""
+    if not manifest:
+        from toolkit.rules import load_engine
+        params = load_engine(DEFAULT_RULES).parameters
+        return PromptSetup(DEFAULT_DESCRIPTORS, DEFAULT_TEMPLATES, dict(params), {}, DEFAULT_RULES, 0,
+                           "shipped defaults (rulespecs/descriptors.yaml, templates/)")
+    spec = manifest.get("spec") or {}
+    missing = [k for k in ("descriptors", "templates", "rules") if k not in spec]
+    if missing or "rule_parameters" not in manifest:
+        raise ModelError(f"the dataset manifest {source} lacks {', '.join(missing) or 'rule_parameters'}: "
+                         f"not a `toolkit build-dataset` manifest")
+    for k in ("descriptors", "templates", "rules"):
+        if not Path(spec[k]).exists():
+            raise ModelError(f"the dataset manifest {source} names {k} {spec[k]}, which does not exist here")
+    return PromptSetup(Path(spec["descriptors"]), Path(spec["templates"]), dict(manifest["rule_parameters"]),
+                       dict(manifest.get("descriptor_overrides") or {}), Path(spec["rules"]),
+                       int(manifest.get("seed", 0)), source)
+
+
+def read_dataset_manifest(dataset: Path) -> dict:
+    f = Path(dataset) / "manifest.json"
+    if not f.is_file():
+        raise ModelError(f"{dataset} holds no manifest.json: not a `toolkit build-dataset` output")
+    return json.loads(f.read_text())
+
+
+__all__ = ["ModelError", "ModelRef", "PromptSetup", "check_adapter_base", "prompt_setup", "read_dataset_manifest",
+           "resolve_model", "resolve_models"]

@@ -16,7 +16,6 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from toolkit.spec.observation import Observation
 
 SPLITS = ("train", "validation", "test")
 
@@ -40,7 +39,7 @@ def label_and_render(raw: list[dict[str, Any]], engine, renderer,
                      timing: dict[str, float] | None = None) -> list[dict[str, Any]]:
     """Add action, rule id, override and both TRL prompt formats to raw rows (episode, step, ...)."""
     t = time.perf_counter()
-    observations = [Observation.model_validate(r["observation"]) for r in raw]
+    observations = [r["observation"] for r in raw]  # dicts: both the engine and the renderer take them
     decisions = engine.decide_batch(observations)
     t1 = time.perf_counter()
     out = []

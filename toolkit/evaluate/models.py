@@ -33,8 +33,12 @@ DEFAULT_REWARDS = ROOT / "rulespecs" / "rewards.yaml"
 HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
 
 
-class ModelError(ValueError):
-    """A model item that cannot be evaluated (printed as one `error:` line by the CLI)."""
+class EvaluationError(ValueError):
+    """Bad input to an evaluation, found before anything runs (one `error:` line in the CLI)."""
+
+
+class ModelError(EvaluationError):
+    """A model item that cannot be evaluated."""
 
 
 @dataclass
@@ -291,5 +295,5 @@ def read_dataset_manifest(dataset: Path) -> dict:
     return json.loads(f.read_text())
 
 
-__all__ = ["ModelError", "ModelRef", "PromptSetup", "check_adapter_base", "prompt_setup", "read_dataset_manifest",
+__all__ = ["EvaluationError", "ModelError", "ModelRef", "PromptSetup", "check_adapter_base", "prompt_setup", "read_dataset_manifest",
            "resolve_model", "resolve_models"]

@@ -1,0 +1,451 @@
+"""`toolkit evaluate closed-loop`: Table 3 and Figure 3, LLM agents flying among rule-based ones.
+
+For every (model, scenario, episode) one BlueSky episode is flown: the episode's traffic is
+drawn from the scenario by the episode seed, `llm_agents` of its drones (drawn by the same seed,
+so every model meets the same traffic and the same LLM seats) fly the model and the rest the
+rule engine. Per episode: NMACs split by the pair (L-L both LLM agents, L-R one, R-R none;
+All = L-L + L-R as in the paper's caption), the LLM agents' success rate (completed their route
+without an NMAC) and the mean flight time of the successful ones; then mean +- std over the
+episodes (population std). The rule engine as the "model" flies the LLM seats with the rules, so
+its row is the reference a trained model must beat.
+
+Episodes run in a pool of processes (`workers`; an LLM and a BlueSky per worker) or in this
+process (`workers=1`). A failed episode (an exception, or a worker that died) is run once more;
+if it fails again it is reported (in the table's episode count, the Markdown's list of failed
+episodes and episodes.jsonl), never dropped silently.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass, field, replace
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from toolkit.evaluate.metrics import aggregate, table3
+from toolkit.evaluate.models import DEFAULT_RULES, ROOT, EvaluationError, ModelRef, prompt_setup
+from toolkit.files import write_atomic, write_json
+
+SCENARIO_DIR = ROOT / "experiments" / "scenarios"
+CAPTION = ("Safety and efficiency across scenarios and models (mean ± std, for {episodes} episodes; "
+           "{llm} LLM agents per episode, the rest rule-based). Rates are NMACs/episode. L-L = NMACs between two "
+           "LLM agents; L-R = NMACs between an LLM agent and a rule-based agent; All = L-L + L-R; SR = success "
+           "rate of LLM agents (fraction completing without NMACs); Time = average flight time (min) of "
+           "successful LLM agents. Bold: lowest NMACs (All, L-L, L-R), highest SR, and lowest Time among "
+           "methods with SR >= 0.9 x SR_best for the scenario.")
+REST_NAME = "rule-based"
+
+
+# -- scenarios -----------------------------------------------------------------------------
+def declared_scenarios(folder: Path = SCENARIO_DIR) -> dict[str, Path]:
+    """Scenario files of the shipped folder by name (files with routes and traffic, not sim/airspace)."""
+    import yaml
+
+    out = {}
+    for f in sorted(folder.glob("*.yaml")):
+        try:
+            data = yaml.safe_load(f.read_text())
+        except yaml.YAMLError:
+            continue
+        if isinstance(data, dict) and "routes" in data and "traffic" in data:
+            out[str(data.get("name", f.stem))] = f
+    return out
+
+
+def resolve_scenarios(names: Iterable[str], declared: dict[str, Path] | None = None,
+                      base_dir: Path | None = None) -> dict[str, Path]:
+    """Names (A, B, C: declared scenarios) or scenario file paths -> {name: path}."""
+    declared = declared if declared is not None else declared_scenarios()
+    out: dict[str, Path] = {}
+    for name in names:
+        if name in declared:
+            out[name] = Path(declared[name])
+            continue
+        p = Path(name) if base_dir is None or Path(name).is_absolute() else base_dir / name
+        if name.endswith((".yaml", ".yml")):
+            if not p.is_file():
+                raise EvaluationError(f"scenario file {name} does not exist")
+            out[p.stem] = p
+            continue
+        raise EvaluationError(f"unknown scenario {name!r}; declared scenarios: {', '.join(declared) or 'none'} "
+                              f"(or give a scenario file path)")
+    if not out:
+        raise EvaluationError("name at least one scenario")
+    return out
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The traffic and LLM seats of closed-loop episode `episode` (the same for every model)."""
+    return int(np.random.SeedSequence([seed, episode, 0x5EED]).generate_state(1)[0])
+
+
+# -- what a worker needs -------------------------------------------------------------------
+@dataclass(frozen=True)
+class ModelPlan:
+    """A ModelRef reduced to what a worker process loads (picklable)."""
+
+    label: str
+    kind: str
+    base: str | None
+    adapter: str | None
+    rules: str | None
+    rewards: str
+    manifest: str | None          # JSON of the training manifest (prompt setup)
+    decoder: str
+    dtype: str
+    batch_size: int
+
+
+@dataclass(frozen=True)
+class Task:
+    model: int                    # index into the plans
+    scenario: str                 # name
+    scenario_path: str
+    scenario_overrides: tuple
+    episode: int
+    seed: int
+    llm_agents: int
+    rest_rules: str
+    snapshot: str | None = None
+    attempt: int = 1
+
+
+@dataclass
+class ClosedLoopResult:
+    records: list[dict[str, Any]]
+    stats: dict[str, dict[str, dict]]
+    tables: dict[str, str]
+    files: dict[str, Path] = field(default_factory=dict)
+
+    @property
+    def failed(self) -> list[dict[str, Any]]:
+        return [r for r in self.records if r.get("error")]
+
+
+class _Counting:
+    """Wraps the LLM seats' policy: decisions and policy wall time (and unparseable answers)."""
+
+    def __init__(self, inner):
+        self.inner, self.name = inner, inner.name
+        if hasattr(inner, "decision_interval_s"):
+            self.decision_interval_s = inner.decision_interval_s
+        self.decisions, self.seconds = 0, 0.0
+
+    def act(self, observations):
+        t0 = time.perf_counter()
+        out = self.inner.act(observations)
+        self.seconds += time.perf_counter() - t0
+        self.decisions += len(observations)
+        return out
+
+
+_CACHE: dict[str, Any] = {}
+
+
+def _init_worker(plans: tuple[ModelPlan, ...], threads: int | None) -> None:
+    os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+    if threads:
+        import torch
+        torch.set_num_threads(threads)
+    _CACHE.clear()
+    _CACHE["plans"] = plans
+
+
+def _scenario(task: Task):
+    from toolkit.sim import load_scenario
+
+    key = ("scenario", task.scenario_path, task.scenario_overrides)
+    if key not in _CACHE:
+        _CACHE[key] = load_scenario(task.scenario_path, dict(task.scenario_overrides) or None)
+    return _CACHE[key]
+
+
+def _chosen_policy(plan: ModelPlan, interval: float):
+    key = ("model", plan.label, interval)
+    if key in _CACHE:
+        return _CACHE[key]
+    for k in [k for k in _CACHE if isinstance(k, tuple) and k[0] == "model"]:
+        del _CACHE[k]              # one model in memory per worker
+    if plan.kind == "rules":
+        from toolkit.sim import RulePolicy
+        from toolkit.rules import load_engine
+
+        setup = prompt_setup(json.loads(plan.manifest)) if plan.manifest else None
+        params = {**(setup.rule_parameters if setup else {}), "decision_interval_s": interval}
+        policy = RulePolicy(load_engine(plan.rules, params, seed=setup.seed if setup else 0), name=plan.label)
+    else:
+        from toolkit.evaluate.policy import LLMPolicy
+        from toolkit.rewards import load_parser
+
+        setup = prompt_setup(json.loads(plan.manifest) if plan.manifest else None)
+        policy = LLMPolicy.load(plan.base, plan.adapter, renderer=setup.renderer(), parser=load_parser(plan.rewards),
+                                decoder=plan.decoder, name=plan.label, dtype=plan.dtype, batch_size=plan.batch_size,
+                                decision_interval_s=setup.rule_parameters.get("decision_interval_s"))
+    _CACHE[key] = policy
+    return policy
+
+
+def _rest_policy(rules: str, interval: float):
+    key = ("rest", rules, interval)
+    if key not in _CACHE:
+        from toolkit.sim import rule_policy
+        _CACHE[key] = rule_policy(rules, interval, name=REST_NAME)
+    return _CACHE[key]
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """Fly one episode; never raises: a failure comes back as a record with `error`."""
+    t0 = time.perf_counter()
+    plan = _CACHE["plans"][task.model]
+    base = {"model": plan.label, "scenario": task.scenario, "episode": task.episode, "seed": task.seed,
+            "attempt": task.attempt, "pid": os.getpid()}
+    try:
+        from toolkit.sim import assign_policies, draw_agents, run_episode
+
+        scenario = _scenario(task)
+        interval = scenario.sim.decision_interval_s
+        chosen = _Counting(_chosen_policy(plan, interval))
+        inner = chosen.inner
+        if hasattr(inner, "reset_counters"):
+            inner.reset_counters()
+        rest = _rest_policy(task.rest_rules, interval)
+        ids = [p.id for p in draw_agents(scenario, task.seed)]
+        mapping = assign_policies(ids, chosen, task.llm_agents, rest, task.seed)
+        llm = {a for a, p in mapping.items() if p is chosen}
+        result = run_episode(scenario, task.seed, mapping)
+        record = {**base, **episode_metrics(result, llm)}
+        record["decisions"] = chosen.decisions
+        record["policy_seconds"] = chosen.seconds
+        record["invalid"] = inner.counters.invalid if hasattr(inner, "counters") else 0
+        record["wall_s"] = time.perf_counter() - t0
+        if task.snapshot:
+            snapshot(result, scenario, llm, plan.label, task.snapshot)
+        return record
+    except Exception as exc:  # noqa: BLE001 - reported, retried by the caller
+        return {**base, "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=8),
+                "wall_s": time.perf_counter() - t0}
+
+
+def episode_metrics(result, llm: set[str]) -> dict[str, Any]:
+    """Table 3's per-episode quantities from an EpisodeResult and the LLM agents' ids."""
+    ll = lr = rr = 0
+    for e in result.nmacs:
+        k = sum(a in llm for a in e.agents)
+        ll, lr, rr = ll + (k == 2), lr + (k == 1), rr + (k == 0)
+    outs = [result.outcomes[a] for a in sorted(llm)]
+    ok = [o for o in outs if o.completed and not o.had_nmac]
+    return {"agents": len(result.outcomes), "llm_agents": len(outs), "llm_ids": sorted(llm),
+            "nmac_all": ll + lr, "nmac_ll": ll, "nmac_lr": lr, "nmac_rr": rr, "nmac_total": len(result.nmacs),
+            "llm_completed": sum(o.completed for o in outs), "llm_had_nmac": sum(o.had_nmac for o in outs),
+            "llm_successes": len(ok), "success_rate": len(ok) / len(outs) if outs else None,
+            "mean_flight_time_s": float(np.mean([o.flight_time_s for o in ok])) if ok else None,
+            "sim_time_s": result.sim_time_s, "ended_by": result.ended_by}
+
+
+def snapshot(result, scenario, llm: set[str], label: str, path) -> None:
+    """Figure 3: the episode's tracks coloured by policy, drawn by toolkit.sim.plot.
+
+    plot_episode colours policies in sorted-name order from its palette (green first, then pink),
+    so the rule-based agents get a name that sorts first (a leading space) and show green, the
+    LLM agents pink, as in the paper's figure."""
+    from toolkit.sim.plot import plot_episode
+
+    names = {a: (f"LLM agents ({label})" if a in llm else f" {REST_NAME} agents") for a in result.outcomes}
+    outcomes = {a: replace(o, policy=names[a]) for a, o in result.outcomes.items()}
+    plot_episode(replace(result, outcomes=outcomes), scenario, path)
+
+
+# -- running many, with retries ------------------------------------------------------------
+def run_all(tasks: list[Task], worker: Callable[[Task], dict], workers: int, retries: int = 1,
+            init: Callable | None = None, initargs: tuple = (), progress: Callable[[dict], None] | None = None
+            ) -> list[dict]:
+    """Run every task, each failure (error record or dead worker) retried `retries` times; the
+    final record of every task is returned (in task order), failed ones with `error` set."""
+    final: dict[int, dict] = {}
+    first_error: dict[int, str] = {}
+    attempts = {i: 1 for i in range(len(tasks))}
+
+    def settle(i: int, record: dict) -> bool:
+        """Record task i's outcome; True when it failed and gets another attempt."""
+        if record.get("error") and attempts[i] <= retries:
+            first_error.setdefault(i, record["error"])
+            attempts[i] += 1
+            return True
+        if i in first_error:
+            record = {**record, "first_error": first_error[i]}
+        final[i] = {**record, "attempts": attempts[i]}
+        if progress:
+            progress(final[i])
+        return False
+
+    if workers <= 1:
+        if init:
+            init(*initargs)
+        for i, t in enumerate(tasks):
+            while settle(i, worker(replace(t, attempt=attempts[i]))):
+                pass
+        return [final[i] for i in range(len(tasks))]
+    todo = list(range(len(tasks)))     # waiting; at most `workers` in flight, so a dead worker
+    while todo:                         # costs only the episodes that were running
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn"),
+                                   initializer=init, initargs=initargs)
+        running: dict = {}
+        try:
+            while todo or running:
+                while todo and len(running) < workers:
+                    i = todo.pop(0)
+                    running[pool.submit(worker, replace(tasks[i], attempt=attempts[i]))] = i
+                done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                for f in done:
+                    i = running.pop(f)
+                    try:
+                        record = f.result()
+                    except BrokenProcessPool:
+                        running[f] = i
+                        raise
+                    except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
+                        record = {"error": f"{type(exc).__name__}: {exc}"}
+                    if settle(i, {**_identity(tasks[i]), **record}):
+                        todo.insert(0, i)
+        except BrokenProcessPool as exc:   # a worker died (killed, out of memory): the tasks in flight failed
+            for i in list(running.values()):
+                if settle(i, {**_identity(tasks[i]), "error": f"worker process died ({exc})"}):
+                    todo.insert(0, i)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    return [final[i] for i in range(len(tasks))]
+
+
+def _identity(t: Task) -> dict:
+    return {"scenario": t.scenario, "episode": t.episode, "seed": t.seed, "model_index": t.model}
+
+
+# -- the command -----------------------------------------------------------------------------
+def plan_models(models: list[ModelRef], decoder: str, dtype: str = "auto", batch_size: int = 64,
+                fallback_manifest: dict | None = None) -> tuple[ModelPlan, ...]:
+    plans = []
+    for m in models:
+        manifest = m.manifest or fallback_manifest
+        plans.append(ModelPlan(m.label, m.kind, m.base, str(m.adapter) if m.adapter else None,
+                               str(m.rules) if m.rules else None, str(m.rewards),
+                               json.dumps(manifest) if manifest else None, decoder, dtype, batch_size))
+    return tuple(plans)
+
+
+def check_inputs(models: list[ModelRef], scenarios: dict[str, Path], overrides: dict[str, Any], episodes: int,
+                 llm_agents: int, seed: int, fallback_manifest: dict | None) -> dict[str, Any]:
+    """Everything that can be wrong, before the first episode: scenario files, agent counts,
+    prompt setups, parsers, decision intervals. Returns the loaded scenarios."""
+    from toolkit.rewards import load_parser
+    from toolkit.sim import draw_agents, load_scenario
+
+    if episodes < 1:
+        raise EvaluationError(f"--episodes must be at least 1 (got {episodes})")
+    if llm_agents < 1:
+        raise EvaluationError(f"--llm-agents must be at least 1 (got {llm_agents})")
+    loaded = {name: load_scenario(path, overrides or None) for name, path in scenarios.items()}
+    for name, scen in loaded.items():
+        for e in range(episodes):
+            n = len(draw_agents(scen, episode_seed(seed, e)))
+            if n < llm_agents:
+                raise EvaluationError(f"scenario {name} episode {e} has {n} agents, fewer than the "
+                                      f"{llm_agents} LLM agents asked for (--llm-agents)")
+    for m in models:
+        if m.kind != "llm":
+            continue
+        setup = prompt_setup(m.manifest or fallback_manifest, m.manifest_from or "the --dataset manifest")
+        setup.renderer()
+        load_parser(m.rewards)
+        want = setup.rule_parameters.get("decision_interval_s")
+        for name, scen in loaded.items():
+            if want is not None and abs(float(want) - scen.sim.decision_interval_s) > 1e-9:
+                raise EvaluationError(f"{m.label} was trained with decisions every {want:g} s, but scenario {name} "
+                                      f"decides every {scen.sim.decision_interval_s:g} s")
+    return loaded
+
+
+def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], episodes: int = 10,
+                         llm_agents: int = 10, decoder: str = "score", workers: int = 1, seed: int = 0,
+                         out: Path | None = None, overrides: dict[str, Any] | None = None,
+                         rest_rules: Path = DEFAULT_RULES, fallback_manifest: dict | None = None,
+                         snapshots: bool = True, threads: int | None = None, dtype: str = "auto",
+                         batch_size: int = 64, retries: int = 1, progress: Callable[[dict], None] | None = None,
+                         worker: Callable[[Task], dict] = run_task) -> ClosedLoopResult:
+    check_inputs(models, scenarios, overrides or {}, episodes, llm_agents, seed, fallback_manifest)
+    plans = plan_models(models, decoder, dtype, batch_size, fallback_manifest)
+    out = Path(out) if out is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    ov = tuple(sorted((overrides or {}).items()))
+    tasks = [Task(k, name, str(path), ov, e, episode_seed(seed, e), llm_agents, str(rest_rules),
+                  str(out / f"snapshot_{name}_{_safe(plans[k].label)}.png") if snapshots and out and e == 0 else None)
+             for k in range(len(plans)) for name, path in scenarios.items() for e in range(episodes)]
+    t0 = time.perf_counter()
+    records = run_all(tasks, worker, workers, retries, init=_init_worker, initargs=(plans, threads), progress=progress)
+    wall = time.perf_counter() - t0
+    for r, t in zip(records, tasks):
+        r.setdefault("model", plans[t.model].label)
+    stats: dict[str, dict[str, dict]] = {}
+    for name in scenarios:
+        stats[name] = {}
+        for p in plans:
+            stats[name][p.label] = aggregate([r for r in records if r["scenario"] == name and r["model"] == p.label])
+    caption = CAPTION.format(episodes=episodes, llm=llm_agents)
+    tables = table3(stats, caption)
+    failed = [r for r in records if r.get("error")]
+    if failed:
+        tables["md"] += "\nFailed episodes (after a retry; left out of the means above):\n\n" + "".join(
+            f"- {r['model']} / {r['scenario']} / episode {r['episode']} (seed {r['seed']}): {r['error']}\n"
+            for r in failed)
+    result = ClosedLoopResult(records, stats, tables)
+    if out is not None:
+        for ext in ("md", "csv", "tex"):
+            result.files[ext] = out / f"table3.{ext}"
+            write_atomic(result.files[ext], tables[ext])
+        result.files["episodes"] = out / "episodes.jsonl"
+        write_atomic(result.files["episodes"], "".join(json.dumps(r, default=str) + "\n" for r in records))
+        result.files["json"] = out / "closed_loop.json"
+        write_json(result.files["json"], {"models": [asdict(p) | {"manifest": bool(p.manifest)} for p in plans],
+                                          "scenarios": {k: str(v) for k, v in scenarios.items()},
+                                          "overrides": dict(ov), "episodes": episodes, "llm_agents": llm_agents,
+                                          "decoder": decoder, "seed": seed, "workers": workers, "wall_s": wall,
+                                          "stats": stats})
+        for t in tasks:
+            if t.snapshot and Path(t.snapshot).is_file():
+                result.files[f"snapshot {t.scenario} {plans[t.model].label}"] = Path(t.snapshot)
+    return result
+
+
+def _safe(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+
+
+def report(result: ClosedLoopResult) -> str:
+    lines = [result.tables["md"].rstrip()]
+    if result.files:
+        lines.append("")
+        lines += [f"wrote {p}" for p in result.files.values()]
+    return "\n".join(lines)
+
+
+def print_progress(record: dict) -> None:
+    if record.get("error"):
+        msg = f"FAILED after {record.get('attempts')} attempts: {record['error']}"
+    else:
+        msg = (f"NMACs {record['nmac_all']} (L-L {record['nmac_ll']}, L-R {record['nmac_lr']}), "
+               f"SR {record['success_rate']:.2f}, {record['sim_time_s']:.0f} s simulated in {record['wall_s']:.1f} s")
+    print(f"  {record.get('model')} {record['scenario']} episode {record['episode']}: {msg}", file=sys.stderr,
+          flush=True)
+
+
+__all__ = ["ClosedLoopResult", "ModelPlan", "Task", "declared_scenarios", "episode_metrics", "episode_seed",
+           "evaluate_closed_loop", "report", "resolve_scenarios", "run_all", "run_task", "snapshot"]

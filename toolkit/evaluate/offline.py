@@ -1,0 +1,139 @@
+"""`toolkit evaluate offline`: Table 2 (accuracy, precision, recall, F1) on a dataset split.
+
+Every model answers the split's stored prompts (the exact conversations the dataset holds,
+rendered when it was built); the rule engine answers the stored observations (a sanity row:
+the labels are its own decisions, so it must score 100%). An LLM's answer is read with the
+reward spec's parser (generate) or is the most likely of the three responses (score); an
+unparseable answer is its own confusion column and never correct.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from toolkit.evaluate.models import ModelError, ModelRef, prompt_setup, read_dataset_manifest
+from toolkit.evaluate.metrics import classification, plot_confusions, table2
+from toolkit.files import write_atomic, write_json
+
+CAPTION = ("Performance comparison on the evaluation dataset ({split} split, {n} samples, {decoder} decoder). "
+           "Accuracy, macro precision, recall and F1-score, invalid answers, all in percent (%); latency per sample.")
+
+
+@dataclass
+class OfflineResult:
+    rows: list[dict[str, Any]]
+    files: dict[str, Path]
+    tables: dict[str, str]
+
+
+def load_split(dataset: Path, split: str, limit: int | None):
+    import datasets
+
+    dataset = Path(dataset)
+    if not (dataset / "dataset_dict.json").is_file():
+        raise ModelError(f"no saved DatasetDict at {dataset} (build it with `toolkit build-dataset`)")
+    dd = datasets.load_from_disk(str(dataset))
+    if split not in dd:
+        raise ModelError(f"split {split!r} is not in the dataset {dataset} (has {', '.join(sorted(dd))})")
+    ds = dd[split]
+    need = {"prompt", "action", "observation"} - set(ds.column_names)
+    if need:
+        raise ModelError(f"the dataset {dataset} lacks the column(s) {', '.join(sorted(need))}")
+    if limit is not None and limit < len(ds):
+        ds = ds.select(range(limit))
+    if len(ds) == 0:
+        raise ModelError(f"the {split} split of {dataset} is empty")
+    return ds
+
+
+def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test", decoder: str = "score",
+                     limit: int | None = None, out: Path | None = None, batch_size: int = 32,
+                     dtype: str = "auto", warn=None) -> OfflineResult:
+    from toolkit.evaluate.policy import DECODERS
+
+    warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
+    if decoder not in DECODERS:
+        raise ModelError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}")
+    ds = load_split(dataset, split, limit)        # every check before any model loads
+    manifest = read_dataset_manifest(dataset)
+    data_setup = prompt_setup(manifest, str(Path(dataset) / "manifest.json"))
+    data_hashes = (manifest.get("hashes") or {}).get("files") or manifest.get("files") or {}
+    for ref in models:
+        theirs = ((ref.manifest or {}).get("hashes") or {}).get("files") or (ref.manifest or {}).get("files") or {}
+        diff = sorted(k for k in theirs if (k.startswith("templates/") or k == "descriptors")
+                      and k in data_hashes and theirs[k] != data_hashes[k])
+        if diff:
+            warn(f"{ref.label} was trained on other prompt files than {dataset} was rendered with "
+                 f"({', '.join(diff)} differ): its answers are to prompts it never saw the like of")
+    labels = list(ds["action"])
+    rows = []
+    for ref in models:
+        t0 = time.perf_counter()
+        if ref.kind == "rules":
+            predicted, seconds = _rules(ref, ds, data_setup)
+            row_decoder = "rules"
+        else:
+            predicted, seconds = _llm(ref, ds, data_setup, decoder, batch_size, dtype)
+            row_decoder = decoder
+        metrics = classification(predicted, labels)
+        rows.append({"label": ref.label, "model": ref.describe(), "decoder": row_decoder, "metrics": metrics,
+                     "latency_per_sample_s": seconds / len(labels), "seconds": seconds,
+                     "wall_s": time.perf_counter() - t0})
+    caption = CAPTION.format(split=split, n=len(labels), decoder=decoder)
+    tables = table2(rows, caption)
+    files: dict[str, Path] = {}
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        for ext in ("md", "csv", "tex"):
+            files[ext] = out / f"table2.{ext}"
+            write_atomic(files[ext], tables[ext])
+        files["png"] = out / "confusion.png"
+        plot_confusions(rows, files["png"])
+        files["json"] = out / "offline.json"
+        write_json(files["json"], {"dataset": str(dataset), "split": split, "samples": len(labels),
+                                   "decoder": decoder, "rows": rows})
+    return OfflineResult(rows, files, tables)
+
+
+def _rules(ref: ModelRef, ds, data_setup) -> tuple[list[str], float]:
+    """The rule engine with the dataset's own rule parameters, on the stored observations."""
+    from toolkit.rules import load_engine
+    from toolkit.spec.observation import Observation
+
+    rules = ref.rules if ref.rules is not None else data_setup.rules
+    engine = load_engine(rules, data_setup.rule_parameters, seed=data_setup.seed)
+    obs = [Observation.model_validate_json(o) for o in ds["observation"]]
+    t0 = time.perf_counter()
+    actions = [d.action for d in engine.decide_batch(obs)]
+    return actions, time.perf_counter() - t0
+
+
+def _llm(ref: ModelRef, ds, data_setup, decoder: str, batch_size: int, dtype: str):
+    from toolkit.evaluate.policy import LLMPolicy
+    from toolkit.rewards import load_parser
+
+    setup = prompt_setup(ref.manifest, ref.manifest_from or "") if ref.manifest else data_setup
+    policy = LLMPolicy.load(ref.base, ref.adapter, renderer=setup.renderer(), parser=load_parser(ref.rewards),
+                            decoder=decoder, name=ref.label, batch_size=batch_size, dtype=dtype)
+    prompts = list(ds["prompt"])
+    predicted: list[str | None] = []
+    for k in range(0, len(prompts), batch_size):
+        predicted += policy.predict(prompts[k:k + batch_size])
+    return predicted, policy.counters.seconds
+
+
+def report(result: OfflineResult) -> str:
+    lines = [result.tables["md"].split("\n\nPer class")[0]]
+    if result.files:
+        lines.append("")
+        lines += [f"wrote {p}" for p in result.files.values()]
+    return "\n".join(lines)
+
+
+__all__ = ["OfflineResult", "evaluate_offline", "load_split", "report"]

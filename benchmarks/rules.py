@@ -192,7 +192,7 @@ def run_backends(n: int, seed: int, repeat: int, with_durable: bool) -> list[tup
         t_cols, cols = best_of(lambda: batch_inputs(obs), 1)
         rows.append(("  of which objects -> columns (`batch_inputs`)", t_cols, n))
         t_dec, res = best_of(lambda: native.decide_columns(*cols), repeat)
-        check("native columns", list(zip(res[0], res[1])))
+        check("native columns", [(d.action, d.rule_id) for d in native.decode(res)])
         rows.append(("native batch from columns (`decide_columns`)", t_dec, n))
 
     if with_durable:

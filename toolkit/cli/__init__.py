@@ -11,3 +11,4 @@ from toolkit.cli import dataset, rules  # noqa: E402,F401  (registers commands)
 from toolkit.cli import describe  # noqa: E402,F401
 from toolkit.cli import simulate  # noqa: E402,F401
 from toolkit.cli import train  # noqa: E402,F401  (train, plot-training, reward)
+from toolkit.cli import evaluate  # noqa: E402,F401

@@ -261,7 +261,8 @@ def snapshot(result, scenario, llm: set[str], label: str, path) -> None:
 
     names = {a: (f"LLM agents ({label})" if a in llm else f" {REST_NAME} agents") for a in result.outcomes}
     outcomes = {a: replace(o, policy=names[a]) for a, o in result.outcomes.items()}
-    plot_episode(replace(result, outcomes=outcomes), scenario, path)
+    tracks = {a: t for a, t in sorted(result.trajectories.items(), key=lambda kv: kv[0] in llm)}  # LLM on top
+    plot_episode(replace(result, outcomes=outcomes, trajectories=tracks), scenario, path)
 
 
 # -- running many, with retries ------------------------------------------------------------
@@ -342,12 +343,16 @@ def plan_models(models: list[ModelRef], decoder: str, dtype: str = "auto", batch
 
 
 def check_inputs(models: list[ModelRef], scenarios: dict[str, Path], overrides: dict[str, Any], episodes: int,
-                 llm_agents: int, seed: int, fallback_manifest: dict | None) -> dict[str, Any]:
+                 llm_agents: int, seed: int, fallback_manifest: dict | None, decoder: str = "score") -> dict[str, Any]:
     """Everything that can be wrong, before the first episode: scenario files, agent counts,
     prompt setups, parsers, decision intervals. Returns the loaded scenarios."""
     from toolkit.rewards import load_parser
     from toolkit.sim import draw_agents, load_scenario
 
+    from toolkit.evaluate.policy import DECODERS
+
+    if decoder not in DECODERS:
+        raise EvaluationError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}")
     if episodes < 1:
         raise EvaluationError(f"--episodes must be at least 1 (got {episodes})")
     if llm_agents < 1:
@@ -380,7 +385,7 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
                          snapshots: bool = True, threads: int | None = None, dtype: str = "auto",
                          batch_size: int = 64, retries: int = 1, progress: Callable[[dict], None] | None = None,
                          worker: Callable[[Task], dict] = run_task) -> ClosedLoopResult:
-    check_inputs(models, scenarios, overrides or {}, episodes, llm_agents, seed, fallback_manifest)
+    check_inputs(models, scenarios, overrides or {}, episodes, llm_agents, seed, fallback_manifest, decoder)
     plans = plan_models(models, decoder, dtype, batch_size, fallback_manifest)
     out = Path(out) if out is not None else None
     if out is not None:

@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 
 from toolkit.rules.codegen import MISSING, batch_inputs, coin_value, compile_batch, compile_scalar, scalar_inputs
-from toolkit.rules.engine import Engine
+from toolkit.rules.engine import Engine, action_columns
 from toolkit.spec.expr import BOOL, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, Expr
-from toolkit.spec.observation import Intruder, Observation
+from toolkit.spec.observation import ACTIONS, Intruder, Observation
 
 SAMPLES = 200_000
 NONNEGATIVE = {"dist_to_next_wpt_m", "distance_m", "speed_mps", "min_speed_mps", "max_speed_mps",
@@ -333,18 +333,18 @@ def analyse(engine: Engine, samples: int = SAMPLES, seed: int = 0) -> Analysis:
     n = len(M)
     first = np.where(H.any(axis=1), H.argmax(axis=1), -1)
     selected = np.array([engine.rule_actions[k] if k >= 0 else "hold" for k in first], dtype=object)
+    extra = action_columns(np.array([ACTIONS.index(a) for a in selected], dtype=np.int8))
     rule_atoms = compile_batch({a.text: a.expr for a in atoms if not a.override}, c.scope, engine.seed)
     over_atoms = compile_batch({a.text: a.expr for a in atoms if a.override}, c.override_scope, engine.seed)
     cols = []
     for a in atoms:
         fn = (over_atoms if a.override else rule_atoms)[a.text]
-        cols.append(np.broadcast_to(fn(O, I, M, engine.parameters, F, {"action": selected}), (n,)))
+        cols.append(np.broadcast_to(fn(O, I, M, engine.parameters, F, extra), (n,)))
     T = np.stack(cols, axis=1) if cols else np.zeros((n, 0), bool)
     over = np.full(n, None, dtype=object)
     pending = first >= 0
     for r, _ in c.overrides:
-        fired = np.broadcast_to(engine._overrides["b"][r.id](O, I, M, engine.parameters, F, {"action": selected}),
-                                (n,)) & pending
+        fired = np.broadcast_to(engine._overrides["b"][r.id](O, I, M, engine.parameters, F, extra), (n,)) & pending
         over[fired] = r.id
         pending &= ~fired
     key = np.concatenate([T, H], axis=1)

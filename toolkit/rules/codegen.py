@@ -13,15 +13,18 @@ Python.
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import math
 from typing import Any, Callable
 
 import numpy as np
 
+from toolkit.spec.observation import ACTIONS
 from toolkit.spec.expr import ARITH, BOOL, CMP, INTRUDER_TYPES, MAX_INTRUDERS, OWNSHIP_TYPES, STR, ExprError, Expr, Scope
 
 
+@functools.lru_cache(maxsize=1 << 16)
 def coin_value(seed: int, a: str, b: str) -> bool:
     """Seeded fair coin on the unordered pair {a, b}; the two orders get opposite values."""
     lo, hi = sorted((a, b))
@@ -86,7 +89,9 @@ class _Gen:
         if isinstance(node, ast.Compare):
             parts, left = [], node.left
             for op, right in zip(node.ops, node.comparators):
-                parts.append(f"({g(left, loop)} {CMP[type(op)]} {g(right, loop)})")
+                code = _action_code(left, right) if b else None
+                parts.append(f"(X['action_code'] {CMP[type(op)]} {code})" if code is not None else
+                             f"({g(left, loop)} {CMP[type(op)]} {g(right, loop)})")
                 left = right
             return "(" + (" & " if b else " and ").join(parts) + ")"
         if isinstance(node, ast.IfExp):
@@ -121,6 +126,15 @@ class _Gen:
                 return out if fn != "abs" else f"_np.abs({args[0]})"
             return f"{fn}({', '.join(args)})"
         raise ExprError("internal: unexpected node", ast.unparse(node))
+
+
+def _action_code(left: ast.AST, right: ast.AST) -> int | None:
+    """`action == 'hold'` in a batch compares small integer codes, not strings (~10x faster)."""
+    for name, const in ((left, right), (right, left)):
+        if isinstance(name, ast.Name) and name.id == "action" and getattr(name, "_kind", None) == "X" \
+                and isinstance(const, ast.Constant) and isinstance(const.value, str):
+            return ACTIONS.index(const.value) if const.value in ACTIONS else -1
+    return None
 
 
 def mark_kinds(tree: ast.AST, scope: Scope) -> None:

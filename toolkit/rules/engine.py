@@ -14,6 +14,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from toolkit.rules.codegen import batch_inputs, compile_batch, compile_scalar, scalar_inputs
+from toolkit.spec.observation import ACTIONS
 from toolkit.spec.rules import CompiledSpec, load_rulespec
 
 
@@ -32,6 +33,11 @@ class Decision:
         return asdict(self)
 
 
+def action_columns(codes: np.ndarray) -> dict[str, np.ndarray]:
+    """What an override's `action` reads in a batch: the names, and codes for `action == '...'`."""
+    return {"action": np.array(ACTIONS, dtype=object)[codes], "action_code": codes}
+
+
 class Engine:
     """The spec's rules compiled to Python; `decide` for one observation, `decide_batch` for many."""
 
@@ -42,6 +48,7 @@ class Engine:
         self.spec, self.parameters = compiled.spec, compiled.parameters
         self.rule_ids = [r.id for r, _ in compiled.rules]
         self.rule_actions = [r.then for r, _ in compiled.rules]
+        self._rule_codes = np.array([ACTIONS.index(a) for a in self.rule_actions], dtype=np.int8)
         self._features = {"s": compile_scalar(compiled.features, compiled.scope, seed),
                           "b": compile_batch(compiled.features, compiled.scope, seed)}
         rules = {r.id: e for r, e in compiled.rules}
@@ -111,11 +118,12 @@ class Engine:
     def decide_batch(self, observations: Sequence) -> list[Decision]:
         if len(observations) == 0:
             return []
-        action, rule_id, selected, override = self.decide_columns(*batch_inputs(observations))
-        return [Decision(a, i, s, o) for a, i, s, o in zip(action, rule_id, selected, override)]
+        return self.decode(self.decide_columns(*batch_inputs(observations)))
 
-    def decide_columns(self, O, I, M) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Decide from columns (see codegen.batch_inputs): arrays of action, rule id, selected, override."""
+    def decide_columns(self, O, I, M) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Decide from columns (see codegen.batch_inputs), as codes: the final action (index
+        into ACTIONS), the deciding rule (index into rule_ids) and the override (index into
+        the overrides, -1 for none). `decode` turns them into Decisions."""
         n = len(M)
         F = self._batch_features(O, I, M)
         cols = self._hit_columns(O, I, M, F)
@@ -131,16 +139,21 @@ class Engine:
                 r = int(np.argmax(count > 1))
                 both = [self.rule_ids[k] for k in range(len(cols)) if cols[k][r]]
                 raise EngineError(f"rules {both} all fire under UNIQUE for row {r}")
-        selected = np.array(self.rule_actions, dtype=object)[first]
-        action = selected.copy()
-        override = np.full(n, None, dtype=object)
+        selected = self._rule_codes[first]
+        extra = action_columns(selected)
+        action, override = selected.copy(), np.full(n, -1, dtype=np.int8)
         pending = np.ones(n, bool)
-        for r, _ in self.compiled.overrides:
-            fired = np.broadcast_to(self._overrides["b"][r.id](O, I, M, self.parameters, F, {"action": selected}),
-                                    (n,)) & pending
-            action[fired], override[fired] = r.then, r.id
+        for k, (r, _) in enumerate(self.compiled.overrides):
+            fired = np.broadcast_to(self._overrides["b"][r.id](O, I, M, self.parameters, F, extra), (n,)) & pending
+            action[fired], override[fired] = ACTIONS.index(r.then), k
             pending &= ~fired
-        return action, np.array(self.rule_ids, dtype=object)[first], selected, override
+        return action, first, override
+
+    def decode(self, codes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[Decision]:
+        action, first, override = codes
+        over_ids = [r.id for r, _ in self.compiled.overrides]
+        return [Decision(ACTIONS[a], self.rule_ids[f], self.rule_actions[f], over_ids[o] if o >= 0 else None)
+                for a, f, o in zip(action.tolist(), first.tolist(), override.tolist())]
 
     def explain(self, observation) -> dict[str, Any]:
         """Features, every rule's truth value and the decision, for `toolkit rules explain`."""

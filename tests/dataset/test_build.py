@@ -177,3 +177,15 @@ def test_killed_build_resumes_to_the_same_result(built, tmp_path):
     assert result.reused == len(shards) and result.simulated == 3 - len(shards)
     a, b = files_of(out), files_of(resumed)
     assert [k for k in a if a[k] != b.get(k)] == []
+
+
+def test_ray_executor_gives_the_same_bytes(built, tmp_path):
+    import ray
+    out, _ = built
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        build(SPEC, SMALL, tmp_path / "ray", progress=False, executor="ray")
+    finally:
+        ray.shutdown()
+    a, b = files_of(out), files_of(tmp_path / "ray")
+    assert [k for k in a if a[k] != b.get(k)] == []

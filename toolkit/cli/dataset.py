@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from enum import Enum
 from pathlib import Path
 from typing import Optional
 
@@ -11,6 +12,11 @@ import typer
 from toolkit.cli import app
 from toolkit.cli.common import Set, friendly
 from toolkit.spec.source import SpecError, parse_overrides
+
+class Executor(str, Enum):
+    process = "process"
+    ray = "ray"
+
 
 DEFAULT_SPEC = Path(__file__).resolve().parents[2] / "experiments" / "datasets" / "default.yaml"
 
@@ -21,12 +27,15 @@ def build_dataset(spec: Optional[Path] = typer.Argument(None, help="dataset spec
                   out: Optional[Path] = typer.Option(None, help="output folder (default: the spec's output.dir)"),
                   set_: Optional[list[str]] = Set,
                   workers: Optional[int] = typer.Option(None, help="simulation processes (default: all cores)"),
+                  executor: Executor = typer.Option(Executor.process, help="where episodes run"),
+                  address: Optional[str] = typer.Option(None, help="Ray cluster address (with --executor ray)"),
                   quiet: bool = typer.Option(False, help="no progress bar")):
     """Simulate, label, render and write a Hugging Face dataset from a dataset spec."""
     from toolkit.dataset.build import build
 
     spec = spec or DEFAULT_SPEC
-    result = build(spec, parse_overrides(set_), out, workers, progress=not quiet)
+    result = build(spec, parse_overrides(set_), out, workers, progress=not quiet, executor=executor.value,
+                   address=address)
     counts = ", ".join(f"{k} {v}" for k, v in result.counts.items())
     typer.echo(f"wrote {result.out}: {counts} samples ({result.simulated} episodes simulated, "
                f"{result.reused} reused) in {result.timing['total_s']:.1f} s")

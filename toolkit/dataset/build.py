@@ -93,7 +93,8 @@ class Plan:
 
 
 def build(spec_path, overrides: dict[str, Any] | None = None, out: str | Path | None = None,
-          workers: int | None = None, progress: bool = True) -> BuildResult:
+          workers: int | None = None, progress: bool = True, executor: str = "process",
+          address: str | None = None) -> BuildResult:
     t0 = time.perf_counter()
     plan = Plan(spec_path, overrides, out, workers)
     plan.guard()
@@ -103,7 +104,7 @@ def build(spec_path, overrides: dict[str, Any] | None = None, out: str | Path | 
     timing = {"check_s": time.perf_counter() - t0}
     t1 = time.perf_counter()
     with _progress(progress, len(episodes), len(episodes) - len(missing)) as advance:
-        run_tasks(plan.tasks(missing), plan.workers, advance)
+        run_tasks(plan.tasks(missing), plan.workers, advance, executor, address)
     timing["simulate_s"] = time.perf_counter() - t1
     counts = assemble(plan, timing)
     timing["total_s"] = time.perf_counter() - t0

@@ -61,8 +61,10 @@ def _loaded(task: EpisodeTask):
     return _CACHE[key]
 
 
-def simulate(task: EpisodeTask) -> tuple[int, int]:
-    """Fly one episode with the rule policy and write its shard; returns (episode, rows)."""
+def simulate(task: EpisodeTask) -> tuple[int, int, str]:
+    """Fly one episode with the rule policy; returns (episode, rows, shard text).
+
+    The caller writes the shard, so a worker on another machine (Ray) needs no shared disk."""
     from toolkit.sim import run_episode
 
     scenario, policy = _loaded(task)
@@ -72,18 +74,31 @@ def simulate(task: EpisodeTask) -> tuple[int, int]:
             for (step, t, agent, obs), action in zip(result.observations, result.actions)]
     summary = result.summary()
     doc = {"episode": task.episode, "seed": task.seed, "summary": summary, "rows": rows}
-    write_atomic(task.shard, json.dumps(doc, sort_keys=True, separators=(",", ":")))
-    return task.episode, len(rows)
+    return task.episode, len(rows), json.dumps(doc, sort_keys=True, separators=(",", ":"))
 
 
-def run_tasks(tasks: Iterable[EpisodeTask], workers: int, done: Callable[[int, int], None]) -> None:
-    """Run tasks in `workers` processes (in-process for 1), calling done(episode, rows) per shard."""
+def run_tasks(tasks: Iterable[EpisodeTask], workers: int, done: Callable[[int, int], None],
+              executor: str = "process", address: str | None = None) -> None:
+    """Simulate tasks and write each shard as it arrives, calling done(episode, rows).
+
+    executor: "process" (a local pool of `workers` processes, in-process for 1) or "ray"
+    (the same tasks on a Ray cluster at `address`, or a local Ray when none is given)."""
     tasks = list(tasks)
+    by_episode = {t.episode: t for t in tasks}
+
+    def finish(episode: int, rows: int, text: str) -> None:
+        write_atomic(by_episode[episode].shard, text)
+        done(episode, rows)
+
     if not tasks:
         return
+    if executor == "ray":
+        return _run_ray(tasks, finish, address)
+    if executor != "process":
+        raise ValueError(f"unknown executor {executor!r} (process | ray)")
     if workers <= 1:
         for t in tasks:
-            done(*simulate(t))
+            finish(*simulate(t))
         return
     # spawn, not fork: a forked BlueSky singleton would share its state with the parent
     with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=get_context("spawn")) as pool:
@@ -92,11 +107,30 @@ def run_tasks(tasks: Iterable[EpisodeTask], workers: int, done: Callable[[int, i
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for f in finished:
-                    done(*f.result())
+                    finish(*f.result())
         except BaseException:
             for f in pending:
                 f.cancel()
             raise
+
+
+def _run_ray(tasks: list[EpisodeTask], finish: Callable, address: str | None) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--executor ray needs the ray extra: pip install -e '.[ray]'") from None
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(simulate)
+    pending = [remote.remote(t) for t in tasks]
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            finish(*ray.get(ready[0]))
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref)
+        raise
 
 
 def read_shard(path: Path) -> dict:

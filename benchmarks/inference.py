@@ -1,0 +1,154 @@
+"""Per-step decision time of an LLM policy for 1, 10 and 30 agents: per-agent generation against
+batched constrained scoring (the paper's latency limitation, Section 6).
+
+    python benchmarks/inference.py                                  # tiny model, built on the spot
+    python benchmarks/inference.py --dataset out/default --model runs/sft_tiny_cpu/base_model \
+        --adapter runs/sft_tiny_cpu/adapter --markdown /tmp/bench_inference.md
+
+Methods, all through toolkit.evaluate.policy.LLMPolicy on the same rendered prompts (real
+observations of a built dataset's test split):
+* per-agent generation (the paper's way): one greedy `generate` of exactly 10 new tokens per agent;
+* batched generation: one left-padded `generate` for all agents of the step;
+* per-agent scoring: the three responses' log-likelihoods, one forward pass (3 rows) per agent;
+* batched scoring: one forward pass over agents x 3 rows (what `toolkit evaluate` uses by default).
+Each figure is the median over `--repeats` timed steps after one warm-up step. The paper reports
+about 0.2 s per agent per decision for the 7B base model, growing linearly with the agents.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def _dataset(path: str | None) -> Path:
+    if path:
+        return Path(path)
+    default = ROOT / "out" / "default"
+    if (default / "dataset_dict.json").is_file():
+        return default
+    from toolkit.dataset.build import build
+
+    out = Path(tempfile.gettempdir()) / "bench_inference_ds"
+    if not (out / "dataset_dict.json").is_file():
+        print(f"building a 3-episode dataset into {out} ...", file=sys.stderr)
+        build(ROOT / "experiments" / "datasets" / "default.yaml", {"episodes": 3}, out, workers=1, progress=False)
+    return out
+
+
+def _tiny(dataset: Path, experiment: Path) -> Path:
+    """The untrained tiny model of the tiny experiment, built from the dataset's train split."""
+    import datasets
+
+    from toolkit.spec.experiment import load_experiment
+    from toolkit.train.tiny import build_tiny
+
+    spec = load_experiment(experiment).exp.model.tiny
+    out = Path(tempfile.gettempdir()) / "bench_inference_tiny"
+    return build_tiny(datasets.load_from_disk(str(dataset))[spec.tokenizer_split], spec, out)
+
+
+def _time(fn, repeats: int) -> float:
+    fn()                                      # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dataset", help="a `toolkit build-dataset` folder (default: out/default, else built)")
+    ap.add_argument("--model", help="base model folder or hub id (default: the tiny experiment's model, built)")
+    ap.add_argument("--adapter", help="LoRA adapter folder")
+    ap.add_argument("--experiment", default=str(ROOT / "experiments" / "sft_tiny_cpu.yaml"),
+                    help="experiment whose model.tiny builds the default model")
+    ap.add_argument("--agents", type=int, nargs="+", default=[1, 10, 30])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (1: shared 2-core machine)")
+    ap.add_argument("--new-tokens", type=int, default=10, help="tokens per generated answer (the paper: 10)")
+    ap.add_argument("--markdown", help="also write the table here")
+    args = ap.parse_args(argv)
+
+    import datasets
+    import torch
+
+    from toolkit.evaluate.models import prompt_setup, read_dataset_manifest
+    from toolkit.evaluate.policy import LLMPolicy
+    from toolkit.rewards import load_parser
+
+    torch.set_num_threads(args.threads)
+    data = _dataset(args.dataset)
+    model = args.model or str(_tiny(data, Path(args.experiment)))
+    setup = prompt_setup(read_dataset_manifest(data))
+    policy = LLMPolicy.load(model, args.adapter, renderer=setup.renderer(),
+                            parser=load_parser(ROOT / "rulespecs" / "rewards.yaml"), batch_size=max(args.agents),
+                            max_new_tokens=args.new_tokens, min_new_tokens=args.new_tokens)
+    test = datasets.load_from_disk(str(data))["test"]
+    step = max(1, len(test) // max(args.agents))
+    prompts_all = list(test.select(range(0, step * max(args.agents), step))["prompt"])
+    lengths = [len(policy.tokenizer(policy._prefix(p), add_special_tokens=False)["input_ids"]) for p in prompts_all]
+    n_params = sum(p.numel() for p in policy.model.parameters())
+
+    def per_agent(decoder, prompts):
+        policy.decoder = decoder
+        return lambda: [policy.predict([p]) for p in prompts]
+
+    def batched(decoder, prompts):
+        policy.decoder = decoder
+        return lambda: policy.predict(prompts)
+
+    rows = []
+    for n in args.agents:
+        prompts = prompts_all[:n]
+        t = {}
+        for key, make, dec in (("gen_each", per_agent, "generate"), ("gen_batch", batched, "generate"),
+                               ("score_each", per_agent, "score"), ("score_batch", batched, "score")):
+            fn = make(dec, prompts)
+            policy.decoder = dec
+            t[key] = _time(fn, args.repeats)
+        rows.append((n, t))
+        print(f"{n:>3} agents: " + ", ".join(f"{k} {v / n * 1000:.1f} ms/decision" for k, v in t.items())
+              + f"; per-agent generation / batched scoring = {t['gen_each'] / t['score_batch']:.1f}x", flush=True)
+
+    load = os.getloadavg()
+    lines = [
+        "### LLM policy inference: per-agent generation vs batched constrained scoring", "",
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores visible, torch "
+        f"{torch.__version__}, {args.threads} torch thread(s), device {policy.model.device}; load average "
+        f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f} at the end.",
+        f"Model: {model}{' + ' + args.adapter if args.adapter else ''} ({n_params / 1e6:.2f} M parameters); "
+        f"prompts: {len(prompts_all)} test-split observations of {data}, {min(lengths)}-{max(lengths)} tokens "
+        f"(mean {statistics.mean(lengths):.0f}); generation: exactly {args.new_tokens} new tokens, greedy.",
+        f"Command: `python benchmarks/inference.py {' '.join(argv if argv is not None else sys.argv[1:])}`".rstrip(), "",
+        "Median of %d timed steps after a warm-up, per step and per decision (= step / agents)." % args.repeats, "",
+        "| agents | per-agent generation (paper) | batched generation | per-agent scoring | batched scoring "
+        "| per-agent gen / batched scoring |",
+        "|---:|---:|---:|---:|---:|---:|"]
+    for n, t in rows:
+        cell = [f"{t[k]:.3f} s ({t[k] / n * 1000:.1f} ms)" for k in ("gen_each", "gen_batch", "score_each", "score_batch")]
+        lines.append(f"| {n} | " + " | ".join(cell) + f" | **{t['gen_each'] / t['score_batch']:.1f}x** |")
+    last_n, last = rows[-1]
+    ratio = last["gen_each"] / last["score_batch"]
+    lines += ["", f"At {last_n} agents batched scoring decides {ratio:.1f}x faster per decision than per-agent "
+                  f"generation (target: >= 10x): {'met' if ratio >= 10 else 'NOT met'}."]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.markdown:
+        Path(args.markdown).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -74,8 +74,8 @@ def _construct(node: yaml.Node, loc: Loc, lines: dict[Loc, int], file: str) -> A
 
 
 def _scalar(node: yaml.ScalarNode) -> Any:
-    return yaml.SafeLoader(yaml.serialize(node)).get_single_data() if node.tag != "tag:yaml.org,2002:str" \
-        else node.value
+    """A scalar through SafeLoader's own resolvers (ints, floats, bools, nulls, dates)."""
+    return yaml.SafeLoader("").construct_object(node, deep=True)
 
 
 def parse_yaml(text: str, file: str = "<string>") -> Source:

@@ -96,8 +96,14 @@ def main(argv=None) -> int:
                             parser=load_parser(ROOT / "rulespecs" / "rewards.yaml"), batch_size=max(args.agents),
                             max_new_tokens=args.new_tokens, min_new_tokens=args.new_tokens)
     test = datasets.load_from_disk(str(data))["test"]
-    step = max(1, len(test) // max(args.agents))
-    prompts_all = list(test.select(range(0, step * max(args.agents), step))["prompt"])
+    distinct: dict = {}          # distinct prompts only: identical ones would be answered once (dedup)
+    for p in test["prompt"]:
+        distinct.setdefault(tuple((m["role"], m["content"]) for m in p), p)
+    pool = list(distinct.values())
+    if len(pool) < max(args.agents):
+        raise SystemExit(f"the test split has only {len(pool)} distinct prompts")
+    step = len(pool) // max(args.agents)
+    prompts_all = pool[::step][:max(args.agents)]
     lengths = [len(policy.tokenizer(policy._prefix(p), add_special_tokens=False)["input_ids"]) for p in prompts_all]
     n_params = sum(p.numel() for p in policy.model.parameters())
 
@@ -129,7 +135,7 @@ def main(argv=None) -> int:
         f"{torch.__version__}, {args.threads} torch thread(s), device {policy.model.device}; load average "
         f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f} at the end.",
         f"Model: {model}{' + ' + args.adapter if args.adapter else ''} ({n_params / 1e6:.2f} M parameters); "
-        f"prompts: {len(prompts_all)} test-split observations of {data}, {min(lengths)}-{max(lengths)} tokens "
+        f"prompts: {len(prompts_all)} distinct test-split prompts of {data}, {min(lengths)}-{max(lengths)} tokens "
         f"(mean {statistics.mean(lengths):.0f}); generation: exactly {args.new_tokens} new tokens, greedy.",
         f"Command: `python benchmarks/inference.py {' '.join(argv if argv is not None else sys.argv[1:])}`".rstrip(), "",
         "Median of %d timed steps after a warm-up, per step and per decision (= step / agents)." % args.repeats, "",

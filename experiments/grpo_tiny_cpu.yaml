@@ -8,8 +8,8 @@ model:
   tiny:
     hidden_size: 64
     num_hidden_layers: 2
-    num_attention_heads: 4
-    num_key_value_heads: 2
+    num_attention_heads: 8          # head dim 8: 8 heads learn the prompt-to-action map far faster than 4
+    num_key_value_heads: 4
     intermediate_size: 256
     vocab_size: 1024
     initializer_range: 0.1
@@ -45,6 +45,7 @@ trainer:
   save_steps: 50
   save_total_limit: 2
   report_to: none
+  dataloader_pin_memory: false     # no accelerator to pin for
 rewards: ../rulespecs/rewards.yaml
 evaluation:
   split: validation

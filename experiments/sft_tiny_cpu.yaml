@@ -9,8 +9,8 @@ model:
   tiny:
     hidden_size: 64
     num_hidden_layers: 2
-    num_attention_heads: 4
-    num_key_value_heads: 2
+    num_attention_heads: 8          # head dim 8: 8 heads learn the prompt-to-action map far faster than 4
+    num_key_value_heads: 4
     intermediate_size: 256
     vocab_size: 1024               # byte-level BPE trained on the train split's prompts and responses
     initializer_range: 0.1         # random weights; Qwen2's 0.02 gives a base LoRA can hardly steer
@@ -41,6 +41,7 @@ trainer:
   save_steps: 100
   save_total_limit: 2
   report_to: none
+  dataloader_pin_memory: false     # no accelerator to pin for
   dataloader_num_workers: 0
 rewards: ../rulespecs/rewards.yaml  # the action parser for the accuracy below
 evaluation:

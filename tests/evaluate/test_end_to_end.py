@@ -93,6 +93,17 @@ def test_batching_equals_one_at_a_time(policies, data, decoder):
         policy.decoder = "score"
 
 
+def test_shared_prefix_scoring_is_exact(policies, data):
+    """The fast scorer (cached system prefix, one row per agent with a block mask) gives the
+    log-likelihoods of scoring every full prompt + response sequence."""
+    prompts = list(_rows(data, 16)["prompt"])
+    for policy in policies:
+        fast, full = policy.score(prompts), policy.score_full(prompts)
+        assert len(fast) == len(full) == 16
+        for f, g in zip(fast, full):
+            assert f == pytest.approx(g, abs=1e-3)
+
+
 def test_constrained_decoder_is_never_invalid(policies, data):
     _, base = policies                          # untrained: its free text is noise
     prompts = list(_rows(data, 40)["prompt"])

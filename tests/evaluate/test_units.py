@@ -188,3 +188,27 @@ def test_cli_adapter_of_another_base(tmp_path):
                                  "--episodes", "1", "--out", str(out)])
     assert result.exit_code == 2 and "was trained on the base model" in result.output
     assert not out.exists()
+
+
+def test_experiment_resolves_to_its_run(tmp_path, root):
+    base = _fake_model(tmp_path / "run" / "base_model", hidden_size=64)
+    _fake_adapter(tmp_path / "run" / "adapter", str(base))
+    (tmp_path / "run" / "run.json").write_text(json.dumps({"stage": "sft", "base_model": str(base),
+                                                           "adapter": "adapter"}))
+    exp = (root / "experiments" / "sft_tiny_cpu.yaml").read_text()
+    (tmp_path / "exp.yaml").write_text(exp.replace("output_dir: ../runs/sft_tiny_cpu", "output_dir: run"))
+    ref = resolve_model(str(tmp_path / "exp.yaml"))
+    assert ref.label == "SFT" and ref.adapter == tmp_path / "run" / "adapter" and ref.base == str(base.resolve())
+    (tmp_path / "untrained.yaml").write_text(exp.replace("output_dir: ../runs/sft_tiny_cpu", "output_dir: nowhere"))
+    with pytest.raises(ModelError, match="train it first"):
+        resolve_model(str(tmp_path / "untrained.yaml"))
+
+
+def test_shipped_evaluation_spec(root):
+    from toolkit.spec.evaluation import is_evaluation_spec, load_evaluation
+
+    path = root / "experiments" / "eval_tiny_cpu.yaml"
+    assert is_evaluation_spec(path) and not is_evaluation_spec(root / "experiments" / "sft_tiny_cpu.yaml")
+    loaded = load_evaluation(path)
+    assert loaded.model_items()[0] == "Base=../runs/sft_tiny_cpu/base_model"
+    assert loaded.spec.scenarios == ["A", "B", "C"] and loaded.spec.llm_agents == 10

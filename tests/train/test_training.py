@@ -172,3 +172,13 @@ def test_tiny_build_is_deterministic(dataset_dir, tmp_path):
     assert tok.decode(tok(text)["input_ids"]) == text                   # byte-level: lossless
     c = build_tiny(train, TinySpec(vocab_size=512, seed=1), tmp_path / "c")
     assert sha(c / "model.safetensors") != sha(a / "model.safetensors")
+
+
+@pytest.mark.slow
+def test_resume_refuses_another_experiments_checkpoints(sft_run, dataset_dir, tmp_path):
+    from toolkit.spec.source import SpecError
+
+    copy = tmp_path / "sft"
+    shutil.copytree(sft_run[0], copy, ignore=shutil.ignore_patterns("base_model"))
+    with pytest.raises(SpecError, match="holds checkpoints of a run with another lora"):
+        train_sft(EXP / "sft_tiny_cpu.yaml", sft_overrides(dataset_dir, copy, **{"lora.r": 4}))

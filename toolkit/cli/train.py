@@ -17,6 +17,8 @@ app.add_typer(train_app, name="train")
 
 
 def _report(metrics: dict) -> None:
+    if not metrics:  # not the main process of a multi-process launch
+        return
     out = {k: v for k, v in metrics.items() if k not in ("evaluation", "train")}
     typer.echo(json.dumps(out, indent=2, default=str))
 

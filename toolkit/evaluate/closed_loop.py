@@ -228,7 +228,10 @@ def run_task(task: Task) -> dict[str, Any]:
         record["invalid"] = inner.counters.invalid if hasattr(inner, "counters") else 0
         record["wall_s"] = time.perf_counter() - t0
         if task.snapshot:
-            snapshot(result, scenario, llm, plan.label, task.snapshot)
+            try:   # a figure that fails to draw must not fail (and re-fly) the episode
+                snapshot(result, scenario, llm, plan.label, task.snapshot)
+            except Exception as exc:  # noqa: BLE001
+                record["snapshot_error"] = f"{type(exc).__name__}: {exc}"
         return record
     except Exception as exc:  # noqa: BLE001 - reported, retried by the caller
         return {**base, "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=8),

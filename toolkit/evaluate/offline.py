@@ -9,7 +9,6 @@ unparseable answer is its own confusion column and never correct.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import dataclass

@@ -110,17 +110,26 @@ class LLMPolicy:
         if not prompts:
             return []
         t0 = time.perf_counter()
-        out: list[str | None] = []
+        keys = [tuple((m["role"], m["content"]) for m in p) for p in prompts]
+        distinct = list(dict.fromkeys(keys))        # identical prompts (common: the descriptors are
+        where = {k: i for i, k in enumerate(distinct)}   # qualitative) are answered once: exact
+        first = {}
+        for i, k in enumerate(keys):
+            first.setdefault(k, i)
+        unique = [list(prompts[first[k]]) for k in distinct]
+        answers: list[str | None] = []
         texts: list[str] = []
-        for k in range(0, len(prompts), self.batch_size):
-            chunk = list(prompts[k:k + self.batch_size])
+        for k in range(0, len(unique), self.batch_size):
+            chunk = unique[k:k + self.batch_size]
             if self.decoder == "generate":
                 got = self.generate_texts(chunk)
                 texts += got
-                out += [self.parser(t) for t in got]
+                answers += [self.parser(t) for t in got]
             else:
                 scores = self.score(chunk)
-                out += [ACTIONS[max(range(len(ACTIONS)), key=s.__getitem__)] for s in scores]
+                answers += [ACTIONS[max(range(len(ACTIONS)), key=s.__getitem__)] for s in scores]
+        out = [answers[where[k]] for k in keys]
+        texts = [texts[where[k]] for k in keys] if texts else []
         dt = time.perf_counter() - t0
         c = self.counters
         c.decisions += len(prompts)
@@ -169,8 +178,8 @@ class LLMPolicy:
 
     def _continuations(self, prompt: list[dict[str, str]]) -> tuple[list[int], list[list[int]]] | None:
         """Token ids of the generation prompt and of each action's continuation after it (the
-        response and the end-of-turn marker: what SFT trains on); None if the full conversation
-        does not tokenize as head + continuation."""
+        response and the end-of-turn marker: what SFT trains on), tokenizing the full texts; None if
+        a full conversation does not tokenize as head + continuation."""
         head = self.tokenizer(self._prefix(prompt), add_special_tokens=False)["input_ids"]
         conts = []
         for a in ACTIONS:
@@ -182,6 +191,56 @@ class LLMPolicy:
             conts.append(ids[len(head):])
         return head, conts
 
+    def _layout(self, system: tuple):
+        """For one system message: the text and ids every prompt starts with (system turn and user
+        header) and each action's continuation ids, from two probe conversations; None when the
+        chat template does not split that way. Lets a prompt be tokenized from its user turn on."""
+        cache = self.__dict__.setdefault("_layouts", {})
+        if system in cache:
+            return cache[system]
+        sys_msgs = [{"role": r, "content": c} for r, c in system]
+        heads = [self._prefix(sys_msgs + [{"role": "user", "content": u}]) for u in ("a", "z")]
+        n = next((i for i, (x, y) in enumerate(zip(*heads)) if x != y), 0)
+        layout = None
+        if n > 0:
+            prefix_text = heads[0][:n]
+            probe = sys_msgs + [{"role": "user", "content": "a"}]
+            got = self._continuations(probe)
+            prefix_ids = self.tokenizer(prefix_text, add_special_tokens=False)["input_ids"]
+            if got and got[0][:len(prefix_ids)] == prefix_ids and len(prefix_ids) > 1:
+                layout = (prefix_text, prefix_ids, got[1])
+        cache[system] = layout
+        return layout
+
+    def _tokenize_for_scoring(self, prompts) -> list[tuple[list[int], list[list[int]]] | None]:
+        """(head ids, continuation ids per action) per prompt. Fast path: only the text after the
+        shared system prefix is tokenized, and the continuations are the layout's; the first
+        prompts a policy sees are also tokenized in full and compared, and any difference turns the
+        fast path off for good."""
+        out: list = [None] * len(prompts)
+        fast: dict[int, tuple] = {}
+        for i, p in enumerate(prompts):
+            system = tuple((m["role"], m["content"]) for m in p if m["role"] == "system")
+            layout = self._layout(system) if getattr(self, "_fast_tokens", True) else None
+            head_text = self._prefix(p)
+            if layout is None or not head_text.startswith(layout[0]):
+                out[i] = self._continuations(p)
+            else:
+                fast[i] = (layout, head_text[len(layout[0]):])
+        if fast:
+            idx = list(fast)
+            tails = self.tokenizer([fast[i][1] for i in idx], add_special_tokens=False)["input_ids"]
+            for i, tail in zip(idx, tails):
+                layout = fast[i][0]
+                out[i] = (layout[1] + tail, layout[2])
+            checked = self.__dict__.setdefault("_checked", 0)
+            for i in idx[:max(0, 16 - checked)]:
+                self._checked += 1
+                if self._continuations(prompts[i]) != out[i]:
+                    self._fast_tokens = False
+                    return [self._continuations(p) for p in prompts]
+        return out
+
     def score(self, prompts: Sequence[list[dict[str, str]]]) -> list[list[float]]:
         """Log-likelihood of each action's response (in ACTIONS order) after each prompt.
 
@@ -191,11 +250,16 @@ class LLMPolicy:
         pass over agents x 3 rows scores the tokens where the candidates differ (the action word
         and what follows it). Exact: the same log-likelihoods as scoring every full sequence
         (`score_full`, the fallback when the tokenization does not split this way)."""
-        parts = [self._continuations(p) for p in prompts]
+        parts = self._tokenize_for_scoring(prompts)
         prefix = self._shared_prefix(prompts[0]) if all(parts) else None
-        if prefix is None or any(h[:len(prefix[0])] != prefix[0] or len(h) <= len(prefix[0]) for h, _ in parts):
+        if prefix is None or self.model.config._attn_implementation not in ("sdpa", "eager") \
+                or any(h[:len(prefix[0])] != prefix[0] or len(h) <= len(prefix[0]) for h, _ in parts):
             return self.score_full(prompts)
-        return self._score_shared(parts, prefix)
+        out: list = [None] * len(parts)
+        for group in _buckets([len(h) - len(prefix[0]) for h, _ in parts]):   # similar lengths: little padding
+            for i, sc in zip(group, self._score_shared([parts[i] for i in group], prefix)):
+                out[i] = sc
+        return out
 
     def _shared_prefix(self, prompt: list[dict[str, str]]):
         """(token ids, per-layer keys/values) of what every prompt with this system message starts
@@ -220,57 +284,88 @@ class LLMPolicy:
         self._prefix_cache = (system, (ids, kv))
         return self._prefix_cache[1]
 
+    def _mask(self, allowed):
+        """A 4D (batch, 1, query, key) mask in the form the model's attention takes: bool for SDPA,
+        additive float for eager."""
+        import torch
+
+        if self.model.config._attn_implementation == "sdpa":
+            return allowed[:, None]
+        zero = torch.zeros((), dtype=self.model.dtype, device=allowed.device)
+        return torch.where(allowed, zero, torch.finfo(self.model.dtype).min)[:, None]
+
     def _score_shared(self, parts, prefix) -> list[list[float]]:
+        """One forward pass, one row per agent, on top of the cached system prefix:
+
+            [left padding | the prompt after the prefix | the response tokens the three candidates
+             share | candidate 1's own tokens | candidate 2's | candidate 3's]
+
+        A block mask lets each candidate's tokens see the prompt, the shared tokens and their own
+        earlier tokens only (positions restart for each candidate), so every candidate is scored
+        exactly as if it were alone, and the prompt is run once for all three."""
         import torch
         from transformers.cache_utils import DynamicCache
 
         ids0, kv = prefix
         P, B, K, dev = len(ids0), len(parts), len(ACTIONS), self.model.device
-        rows1, common, rems = [], [], []
+        rows, segs, offs, plan = [], [], [], []
         for head, conts in parts:
             c = next((i for i in range(min(map(len, conts))) if len({t[i] for t in conts}) > 1),
                      min(map(len, conts)))
             c = min(c, min(map(len, conts)) - 1)       # every candidate keeps at least one own token
-            rows1.append(head[P:] + conts[0][:c])
-            common.append(c)
-            rems.append([t[c:] for t in conts])
-        ids1, mask1, _ = self._batch(rows1)
-        W1 = ids1.shape[1]
-        pos1 = P + (mask1.cumsum(-1) - 1).clamp(min=0)
-        full1 = torch.cat([torch.ones(B, P, dtype=mask1.dtype, device=dev), mask1], 1)
+            shared = head[P:] + conts[0][:c]
+            row, seg, off = list(shared), [-1] * len(shared), list(range(len(shared)))
+            starts = []
+            for a, t in enumerate(conts):
+                starts.append(len(row))
+                row += t[c:]
+                seg += [a] * (len(t) - c)
+                off += range(len(shared), len(shared) + len(t) - c)
+            rows.append(row)
+            segs.append(seg)
+            offs.append(off)
+            plan.append((len(shared), c, starts, [len(t) - c for t in conts]))
+        W = max(map(len, rows))
+        ids = torch.full((B, W), self.pad_id, dtype=torch.long)
+        seg = torch.full((B, W), -2, dtype=torch.long)          # -2 padding, -1 shared, a: candidate a
+        off = torch.zeros((B, W), dtype=torch.long)
+        for i, (r, sg, of) in enumerate(zip(rows, segs, offs)):
+            ids[i, W - len(r):] = torch.tensor(r)
+            seg[i, W - len(r):] = torch.tensor(sg)
+            off[i, W - len(r):] = torch.tensor(of)
+        ids, seg, off = ids.to(dev), seg.to(dev), off.to(dev)
+        j = torch.arange(W, device=dev)
+        causal = j[None, :, None] >= j[None, None, :]                       # (1, q, k)
+        sq, sk = seg[:, :, None], seg[:, None, :]
+        allowed = causal & (sk != -2) & ((sk == -1) | (sk == sq))
+        allowed = torch.cat([torch.ones(B, W, P, dtype=torch.bool, device=dev), allowed], 2)
         cache = DynamicCache(ddp_cache_data=[(k.expand(B, -1, -1, -1).contiguous(), v.expand(B, -1, -1, -1).contiguous())
                                              for k, v in kv], config=self.model.config)
-        keep = max(common) + 1
+        keep = max(c + sum(n) for _, c, _, n in plan) + 1
         with torch.inference_mode():
-            out1 = self.model(input_ids=ids1, attention_mask=full1, position_ids=pos1, use_cache=True,
-                              logits_to_keep=keep, **{_CACHE_ARG: cache})
-            logp1 = torch.log_softmax(out1.logits.float(), dim=-1)        # (B, keep, V)
-            scores = torch.zeros(B, K, dtype=torch.float64)
-            for i, c in enumerate(common):                                 # the shared response tokens
-                if c:
-                    tgt = ids1[i, W1 - c:]
-                    scores[i] += float(logp1[i, keep - 1 - c:keep - 1].gather(-1, tgt[:, None]).sum())
-            first = torch.tensor([[r[a][0] for a in range(K)] for r in rems], device=dev)
-            scores += logp1[:, -1].gather(-1, first).double().cpu()       # each candidate's first own token
-            tails = [r[a] for r in rems for a in range(K)]
-            if max(map(len, tails)) > 1:                                   # and the rest, agents x 3 rows
-                W2 = max(map(len, tails))
-                ids2 = torch.full((B * K, W2), self.pad_id, dtype=torch.long)
-                mask2 = torch.zeros((B * K, W2), dtype=torch.long)
-                for j, t in enumerate(tails):
-                    ids2[j, :len(t)] = torch.tensor(t)
-                    mask2[j, :len(t)] = 1
-                ids2, mask2 = ids2.to(dev), mask2.to(dev)
-                cache2 = _cache_of(out1)
-                cache2.batch_repeat_interleave(K)
-                lens1 = mask1.sum(-1).repeat_interleave(K)
-                pos2 = P + lens1[:, None] + torch.arange(W2, device=dev)[None, :]
-                full2 = torch.cat([full1.repeat_interleave(K, 0), mask2], 1)
-                out2 = self.model(input_ids=ids2, attention_mask=full2, position_ids=pos2, **{_CACHE_ARG: cache2})
-                logp2 = torch.log_softmax(out2.logits[:, :-1].float(), dim=-1)
-                tok = logp2.gather(-1, ids2[:, 1:, None])[..., 0] * mask2[:, 1:]
-                scores += tok.sum(-1).double().cpu().view(B, K)
-        return scores.tolist()
+            logits = self.model(input_ids=ids, attention_mask=self._mask(allowed), position_ids=P + off,
+                                logits_to_keep=keep, **{_CACHE_ARG: cache}).logits
+        logp = torch.log_softmax(logits.float(), dim=-1)                       # row index W - keep + t
+        base = W - keep
+        q_rows, q_pos, q_tok, q_cand = [], [], [], []                           # (row, kept pos, token, candidate)
+        for i, (n_shared, c, starts, lens) in enumerate(plan):
+            start = W - len(rows[i])                                            # the row's left padding
+            last_shared = start + n_shared - 1
+            for t in range(c):                                                  # shared response tokens: all three
+                at = start + n_shared - c + t
+                for a in range(K):
+                    q_rows.append(i), q_pos.append(at - 1 - base), q_tok.append(rows[i][at - start]), q_cand.append(a)
+            for a in range(K):
+                s0 = start + starts[a]
+                q_rows.append(i), q_pos.append(last_shared - base), q_tok.append(rows[i][starts[a]]), q_cand.append(a)
+                for t in range(1, lens[a]):
+                    q_rows.append(i), q_pos.append(s0 + t - 1 - base), q_tok.append(rows[i][starts[a] + t])
+                    q_cand.append(a)
+        rr = torch.tensor(q_rows, device=dev)
+        vals = logp[rr, torch.tensor(q_pos, device=dev), torch.tensor(q_tok, device=dev)].double().cpu()
+        scores = torch.zeros(B * K, dtype=torch.float64)
+        scores.index_add_(0, torch.tensor(q_rows) * K + torch.tensor(q_cand), vals)
+        return scores.view(B, K).tolist()
 
     def score_full(self, prompts: Sequence[list[dict[str, str]]]) -> list[list[float]]:
         """The same log-likelihoods the plain way: one forward pass over len(prompts) x 3 full
@@ -278,8 +373,7 @@ class LLMPolicy:
         import torch
 
         seqs, spans = [], []
-        for p in prompts:
-            got = self._continuations(p)
+        for p, got in zip(prompts, self._tokenize_for_scoring(prompts)):
             if got is None:       # tokenization merges across the boundary: score the full texts
                 head = self.tokenizer(self._prefix(p), add_special_tokens=False)["input_ids"]
                 for a in ACTIONS:
@@ -305,6 +399,19 @@ class LLMPolicy:
         tok = logp.gather(-1, target[..., None])[..., 0]          # (rows, keep - 1)
         scores = [float(tok[i, tok.shape[1] - n:].sum()) for i, n in enumerate(spans)]
         return [scores[k:k + len(ACTIONS)] for k in range(0, len(scores), len(ACTIONS))]
+
+
+def _buckets(lengths: list[int], spread: float = 1.2, slack: int = 8) -> list[list[int]]:
+    """Indices grouped by length (ascending), a group's longest at most spread x its shortest + slack:
+    padding costs attention over the whole padded width, a group costs one more forward pass."""
+    order = sorted(range(len(lengths)), key=lengths.__getitem__)
+    groups: list[list[int]] = []
+    for i in order:
+        if groups and lengths[i] <= spread * lengths[groups[-1][0]] + slack:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    return groups
 
 
 def _forward_cache_arg() -> str:

@@ -137,7 +137,8 @@ class CompiledRewardSpec:
         vocab = spec.parser.vocabulary or self.actions
         for i, v in enumerate(vocab):
             if v.lower() not in self.actions:
-                raise source.error(("parser", "vocabulary", i), f"{v!r} is not an action of the rule spec {self.actions}")
+                raise source.error(("parser", "vocabulary", i),
+                                   f"{v!r} is not an action of the rule spec {self.actions}")
         for k, v in spec.parser.aliases.items():
             if v.lower() not in self.actions:
                 raise source.error(("parser", "aliases", k), f"alias target {v!r} is not an action {self.actions}")

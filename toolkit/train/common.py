@@ -58,7 +58,8 @@ def load_data(loaded: LoadedExperiment, roles: dict[str, tuple[str, ...]]):
 
     path = loaded.dataset_path
     if not (path / "dataset_dict.json").is_file():
-        raise loaded.error(("dataset", "path"), f"no saved DatasetDict at {path} (build it with `toolkit build-dataset`)")
+        raise loaded.error(("dataset", "path"),
+                           f"no saved DatasetDict at {path} (build it with `toolkit build-dataset`)")
     # in memory: TRL's tokenizing `map`s would otherwise write cache files into the dataset folder
     dd = datasets.load_from_disk(str(path), keep_in_memory=True)
     ds = loaded.exp.dataset
@@ -132,7 +133,8 @@ def model_source(loaded: LoadedExperiment, dd) -> str:
     from toolkit.train.tiny import build_tiny
 
     if tiny.tokenizer_split not in dd:
-        raise loaded.error(("model", "tiny", "tokenizer_split"), f"split {tiny.tokenizer_split!r} is not in the dataset")
+        raise loaded.error(("model", "tiny", "tokenizer_split"),
+                           f"split {tiny.tokenizer_split!r} is not in the dataset")
     return str(build_tiny(dd[tiny.tokenizer_split], tiny, loaded.output_dir / "base_model"))
 
 
@@ -224,7 +226,8 @@ def save_inputs(loaded: LoadedExperiment, config, source: str, extra_files: dict
     out = loaded.output_dir
     out.mkdir(parents=True, exist_ok=True)
     resolved = loaded.resolved()
-    write_atomic(out / "experiment.yaml", f"# resolved from {loaded.file}\n" + yaml.safe_dump(resolved, sort_keys=False))
+    write_atomic(out / "experiment.yaml",
+                 f"# resolved from {loaded.file}\n" + yaml.safe_dump(resolved, sort_keys=False))
     write_json(out / "trainer_config.json", config.to_dict())
     data = loaded.dataset_path
     manifest = read_manifest(data)

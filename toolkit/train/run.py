@@ -77,9 +77,16 @@ def finish(run: Run, trainer) -> None:
     common.save_outputs(run.loaded, trainer)
 
 
-def evaluate_run(run: Run, model) -> dict[str, Any]:
-    """metrics.json: training summary, the split's action accuracy and the determinability ceiling."""
+def evaluate_run(run: Run, trainer) -> dict[str, Any]:
+    """metrics.json: training summary, the split's action accuracy and the determinability ceiling.
+
+    Under a multi-process launch only the main process evaluates and writes (with DeepSpeed
+    ZeRO-3 set evaluation.split: null and evaluate the saved adapter separately)."""
     from toolkit.train.accuracy import action_accuracy
+
+    if not trainer.is_world_process_zero():
+        return {}
+    model = trainer.model
 
     exp, loaded = run.loaded.exp, run.loaded
     metrics: dict[str, Any] = {"stage": exp.stage, "experiment": exp.name, "base_model": run.source,

@@ -24,4 +24,4 @@ def train_sft(experiment: str | os.PathLike, overrides: dict[str, Any] | None = 
                          processing_class=run.tokenizer, peft_config=run.lora)
     trainer.train(resume_from_checkpoint=common.last_checkpoint(run.loaded))
     finish(run, trainer)
-    return evaluate_run(run, trainer.model)
+    return evaluate_run(run, trainer)

@@ -182,3 +182,12 @@ def test_resume_refuses_another_experiments_checkpoints(sft_run, dataset_dir, tm
     shutil.copytree(sft_run[0], copy, ignore=shutil.ignore_patterns("base_model"))
     with pytest.raises(SpecError, match="holds checkpoints of a run with another lora"):
         train_sft(EXP / "sft_tiny_cpu.yaml", sft_overrides(dataset_dir, copy, **{"lora.r": 4}))
+
+
+@pytest.mark.slow
+def test_run_folder_reward_spec_loads_on_its_own(grpo_run):
+    from toolkit.rewards import compile_rewards
+
+    r = compile_rewards(grpo_run[0] / "rewards.yaml")
+    assert r.names == ["format", "action", "safety"] and r.weights == [1.0, 1.0, 0.0]
+    assert r.spec.rulespec_path == (grpo_run[0] / "rulespec.yaml").resolve()

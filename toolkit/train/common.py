@@ -236,10 +236,26 @@ def save_inputs(loaded: LoadedExperiment, config, source: str, extra_files: dict
     if (data / "README.md").is_file():
         shutil.copyfile(data / "README.md", out / "dataset_card.md")
     for name, path in (extra_files or {}).items():
-        shutil.copyfile(path, out / name)
+        if name == "rewards.yaml":
+            copy_rewards(Path(path), out)
+        else:
+            shutil.copyfile(path, out / name)
     write_json(out / "run.json", {"stage": loaded.exp.stage, "experiment": str(Path(loaded.file).resolve()),
                                   "base_model": source, "adapter": "adapter", "dataset": str(data),
                                   "versions": versions()})
+
+
+def copy_rewards(spec: Path, out: Path) -> None:
+    """The reward spec and its rule spec, copied so that out/rewards.yaml loads on its own."""
+    import re
+
+    from toolkit.spec.rewards import load_rewardspec
+
+    rules = load_rewardspec(spec).rulespec_path
+    shutil.copyfile(rules, out / "rulespec.yaml")
+    text = re.sub(r"(?m)^rulespec:.*$", f"rulespec: rulespec.yaml   # a copy of {rules}",
+                  spec.read_text(encoding="utf-8"), count=1)
+    write_atomic(out / "rewards.yaml", text)
 
 
 def save_outputs(loaded: LoadedExperiment, trainer) -> Path:

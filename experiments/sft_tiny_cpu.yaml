@@ -29,7 +29,7 @@ lora:                              # the paper's adapter, unchanged
 trainer:
   learning_rate: 3.0e-3            # a random-initialised base learns from the adapter alone: 30x the paper's 1e-4
   num_train_epochs: 1
-  max_steps: 400                   # caps the epoch: about 5 minutes on 2 shared cores
+  max_steps: 800                   # ~1.8 epochs of out/default, ~9 min on 2 cores: 400 steps reach 0.906 of the ceiling, 800 reach 0.99
   per_device_train_batch_size: 16
   optim: adamw_torch
   lr_scheduler_type: cosine

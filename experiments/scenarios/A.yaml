@@ -2,7 +2,7 @@
 # West merge with two feeders, the crossing corridor, and the north merge with both feeders.
 name: A
 description: Figure 3 scenario A, routes R1 R2 R5 R6 R7, 5 drones each
-agents: ../../rulespecs/agents.yaml
+agents: agents.yaml
 airspace: frisco_airspace.yaml
 sim: sim.yaml
 routes:

@@ -2,7 +2,7 @@
 # Three feeders into the west merge, the crossing corridor and one north-merge feeder.
 name: B
 description: Figure 3 scenario B, routes R1 R2 R3 R5 R6, 5 drones each
-agents: ../../rulespecs/agents.yaml
+agents: agents.yaml
 airspace: frisco_airspace.yaml
 sim: sim.yaml
 routes:

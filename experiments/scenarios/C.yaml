@@ -2,7 +2,7 @@
 # The densest: all four west-merge feeders, the crossing corridor and one north-merge feeder.
 name: C
 description: Figure 3 scenario C, routes R1-R6, 5 drones each
-agents: ../../rulespecs/agents.yaml
+agents: agents.yaml
 airspace: frisco_airspace.yaml
 sim: sim.yaml
 routes:

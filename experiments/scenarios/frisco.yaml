@@ -2,7 +2,7 @@
 # of the Frisco pool, 20-30 drones, configurations X and Y mixed, random spawn times.
 name: frisco
 description: Section 4 dataset draw, 4-6 of 7 routes, 20-30 drones per episode
-agents: ../../rulespecs/agents.yaml
+agents: agents.yaml
 airspace: frisco_airspace.yaml
 sim: sim.yaml
 routes:

@@ -22,7 +22,7 @@ def write_scenario(folder: Path, name: str = "t", *, pool=("R1",), count=None, p
     else:
         traffic["per_route"] = per_route or 1
     n = count or len(pool)
-    doc = {"name": name, "agents": str(ROOT / "rulespecs" / "agents.yaml"),
+    doc = {"name": name, "agents": str(ROOT / "experiments" / "scenarios" / "agents.yaml"),
            "airspace": str(SCENARIOS / "frisco_airspace.yaml"), "sim": str(SCENARIOS / "sim.yaml"),
            "routes": {"pool": list(pool), "count": {"min": n, "max": n}}, "traffic": traffic}
     path = folder / f"{name}.yaml"

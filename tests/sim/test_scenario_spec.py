@@ -32,12 +32,9 @@ def test_overrides_reach_each_file():
 
 def _copy_shipped(tmp_path):
     """The scenario, agents, airspace and sim files side by side in tmp_path, for editing."""
-    for name in ("frisco_airspace.yaml", "sim.yaml", "A.yaml"):
+    for name in ("frisco_airspace.yaml", "sim.yaml", "A.yaml", "agents.yaml"):
         shutil.copy(SCENARIOS / name, tmp_path / name)
-    shutil.copy(ROOT / "rulespecs" / "agents.yaml", tmp_path / "agents.yaml")
-    scen = tmp_path / "A.yaml"
-    scen.write_text(scen.read_text().replace("../../rulespecs/agents.yaml", "agents.yaml"))
-    return scen
+    return tmp_path / "A.yaml"
 
 
 def _error(scen, overrides=None) -> SpecError:

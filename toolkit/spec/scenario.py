@@ -2,7 +2,7 @@
 
 A scenario file (experiments/scenarios/*.yaml) says which routes fly and how traffic is
 drawn, and names three shared files by path, relative to itself: the agent configurations
-(Table 1, rulespecs/agents.yaml), the airspace (waypoint graph and route pool) and the sim
+(Table 1, experiments/scenarios/agents.yaml), the airspace (waypoint graph and route pool) and the sim
 settings (time step, decision interval, NMAC thresholds with their source, time cap).
 Each file is validated on its own Source, so an error names the file that holds the bad
 value, its line and its field; checks that span files (a route the airspace lacks, more

@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 
-from tests.sim.conftest import ROOT, SCENARIOS, write_scenario
+from tests.sim.conftest import SCENARIOS, write_scenario
 from toolkit.sim import draw_agents, load_scenario
 from toolkit.spec.source import SpecError
 

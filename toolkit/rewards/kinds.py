@@ -29,14 +29,21 @@ from pydantic_core import PydanticCustomError
 from rapidfuzz.distance import Levenshtein
 
 
-class _Params(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
 def _num(v):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise PydanticCustomError("number", "must be a number")
     return v
+
+
+class _Params(BaseModel):
+    """Component parameters: every float field takes a real number only (no '0.5', no true)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _numbers(cls, v, info):
+        return _num(v) if cls.model_fields[info.field_name].annotation is float else v
 
 
 class Kind:
@@ -76,10 +83,9 @@ class FormatParams(_Params):
     gamma: float = Field(1.0, description="sensitivity to formatting deviations, in [1, inf)")
     strip: bool = Field(True, description="compare with leading/trailing whitespace removed")
 
-    @field_validator("gamma", mode="before")
+    @field_validator("gamma")
     @classmethod
     def _g(cls, v):
-        v = _num(v)
         if v < 1:
             raise PydanticCustomError("range", "gamma must be >= 1 (the paper's range [1, inf))")
         return v
@@ -103,11 +109,6 @@ class Format(Kind):
 class ActionParams(_Params):
     offset: float = Field(0.5, description="subtracted from the indicator; 0.5 centres it on zero")
 
-    @field_validator("offset", mode="before")
-    @classmethod
-    def _o(cls, v):
-        return _num(v)
-
 
 class Action(Kind):
     name = "action"
@@ -129,11 +130,6 @@ class RuleParams(_Params):
     admissible: float = 0.0
     violation: float = -0.5
     unparseable: float = -0.5
-
-    @field_validator("rule", "admissible", "violation", "unparseable", mode="before")
-    @classmethod
-    def _n(cls, v):
-        return _num(v)
 
 
 class RuleConsistency(Kind):

@@ -31,6 +31,14 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+def not_below(v: float, info: ValidationInfo, low: str) -> float:
+    """Field `info.field_name` must not be below the already-validated field `low`."""
+    lo = info.data.get(low)
+    if lo is not None and v < lo:
+        raise ValueError(f"{info.field_name} ({v:g}) is below {low} ({lo:g})")
+    return v
+
+
 class Range(_Strict):
     min: float
     max: float
@@ -38,10 +46,7 @@ class Range(_Strict):
     @field_validator("max")
     @classmethod
     def _ordered(cls, v: float, info: ValidationInfo) -> float:
-        lo = info.data.get("min")
-        if lo is not None and v < lo:
-            raise ValueError(f"max ({v:g}) is below min ({lo:g})")
-        return v
+        return not_below(v, info, "min")
 
 
 class IntRange(Range):
@@ -65,10 +70,7 @@ class Configuration(_Strict):
     @field_validator("max_speed_mps")
     @classmethod
     def _speed_order(cls, v: float, info: ValidationInfo) -> float:
-        lo = info.data.get("min_speed_mps")
-        if lo is not None and v < lo:
-            raise ValueError(f"max_speed_mps ({v:g}) is below min_speed_mps ({lo:g})")
-        return v
+        return not_below(v, info, "min_speed_mps")
 
     @field_validator("desired_speed_mps")
     @classmethod

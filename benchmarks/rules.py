@@ -137,12 +137,18 @@ def rss_mib() -> float:
 
 
 def best_of(fn, repeat: int):
+    """Fastest of `repeat` runs with the garbage collector off, as timeit does (a collection
+    just before a run also hands freed arenas back, and every backend then pays page faults)."""
     best, result = float("inf"), None
-    for _ in range(repeat):
-        gc.collect()
-        t = time.perf_counter()
-        result = fn()
-        best = min(best, time.perf_counter() - t)
+    gc.collect()
+    gc.disable()
+    try:
+        for _ in range(repeat):
+            t = time.perf_counter()
+            result = fn()
+            best = min(best, time.perf_counter() - t)
+    finally:
+        gc.enable()
     return best, result
 
 
@@ -189,8 +195,8 @@ def run_backends(n: int, seed: int, repeat: int, with_durable: bool) -> list[tup
     rows.append(("native batch from objects (`decide_batch`)", t_batch, n))
 
     if hasattr(native, "decide_columns"):
-        t_cols, cols = best_of(lambda: batch_inputs(obs), 1)
-        rows.append(("  of which objects -> columns (`batch_inputs`)", t_cols, n))
+        t_cols, cols = best_of(lambda: batch_inputs(obs, native.fields), 1)
+        rows.append(("  of which objects -> the spec's columns (`batch_inputs`)", t_cols, n))
         t_dec, res = best_of(lambda: native.decide_columns(*cols), repeat)
         check("native columns", [(d.action, d.rule_id) for d in native.decode(res)])
         rows.append(("native batch from columns (`decide_columns`)", t_dec, n))
@@ -248,7 +254,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("-n", type=int, default=100_000, help="observations (default 100,000)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--repeat", type=int, default=3, help="best of this many runs for the fast paths")
+    ap.add_argument("--repeat", type=int, default=10, help="best of this many runs for the fast paths")
     ap.add_argument("--no-durable", action="store_true", help="skip the durable_rules backend")
     ap.add_argument("--durable-soak", type=int, metavar="N", help="instead, run N durable decisions "
                     "reporting rate and RSS at intervals")

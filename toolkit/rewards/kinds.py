@@ -173,14 +173,9 @@ class RuleConsistency(Kind):
 
 
 def _overridden(engine, observation, action: str) -> bool:
-    """Whether one of the spec's overrides would replace `action` for this observation.
-
-    Uses the native engine's override evaluation (the step `decide` applies after the first
-    hit), so the safety reward and the labels apply the very same override conditions."""
-    from toolkit.rules.codegen import scalar_inputs
-
-    O, I = scalar_inputs(observation)
-    return engine._override(O, I, engine.features(observation), "", action).override_id is not None
+    """Whether one of the spec's overrides would replace `action` for this observation:
+    the native engine's own override step, so the safety reward and the labels agree."""
+    return engine.override(observation, action) is not None
 
 
 KINDS: dict[str, type[Kind]] = {k.name: k for k in (Format, Action, RuleConsistency)}

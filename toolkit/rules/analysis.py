@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.rules.codegen import MISSING, batch_inputs, coin_value, compile_batch, compile_scalar, scalar_inputs
-from toolkit.rules.engine import Engine, action_columns
+from toolkit.rules.codegen import MISSING, batch_inputs, coin_value, compile_scalar, compile_table, scalar_inputs
+from toolkit.rules.engine import Engine, first_hits
 from toolkit.spec.expr import BOOL, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, Expr
 from toolkit.spec.observation import ACTIONS, Intruder, Observation
 
@@ -292,16 +292,17 @@ def witnesses(engine: Engine, samples: int = SAMPLES, seed: int = 0) -> tuple[di
     rng = np.random.default_rng(seed)
     rO = {f: (np.asarray(own[f], dtype=O[f].dtype)[rng.integers(len(own[f]), size=samples)] if f in own
               else np.full(samples, base["ownship"][f], dtype=O[f].dtype)) for f in O}
-    rM = np.arange(MAX_INTRUDERS)[None, :] < rng.integers(MAX_INTRUDERS + 1, size=samples)[:, None]
+    rM = np.arange(MAX_INTRUDERS)[:, None] < rng.integers(MAX_INTRUDERS + 1, size=samples)[None, :]
     rI = {}
     for f in I:
         vals = np.asarray(intr.get(f, [base["intruders"][0][f]]), dtype=I[f].dtype)
-        rI[f] = np.where(rM, vals[rng.integers(len(vals), size=rM.shape)], MISSING[f]).astype(I[f].dtype)
-    swap = rM[:, 1] & (rI["distance_m"][:, 1] < rI["distance_m"][:, 0])
+        pick = rng.integers(len(vals), size=(samples, MAX_INTRUDERS)).T  # row-major draws: the committed table's
+        rI[f] = np.where(rM, vals[pick], MISSING[f]).astype(I[f].dtype)
+    swap = rM[1] & (rI["distance_m"][1] < rI["distance_m"][0])
     for f in rI:
-        rI[f][swap] = rI[f][swap][:, ::-1]
-    return ({f: np.concatenate([O[f], rO[f]]) for f in O}, {f: np.concatenate([I[f], rI[f]]) for f in I},
-            np.concatenate([M, rM]))
+        rI[f][:, swap] = rI[f][::-1, swap]
+    return ({f: np.concatenate([O[f], rO[f]]) for f in O}, {f: np.concatenate([I[f], rI[f]], axis=1) for f in I},
+            np.concatenate([M, rM], axis=1))
 
 
 def row(O: dict, I: dict, M: np.ndarray, r: int) -> dict[str, Any]:
@@ -310,7 +311,7 @@ def row(O: dict, I: dict, M: np.ndarray, r: int) -> dict[str, Any]:
         v = v.item() if isinstance(v, np.generic) else v
         return None if isinstance(v, float) and v != v else v
     return {"ownship": {f: clean(O[f][r]) for f in O},
-            "intruders": [{f: clean(I[f][r, k]) for f in I} for k in range(MAX_INTRUDERS) if M[r, k]]}
+            "intruders": [{f: clean(I[f][k, r]) for f in I} for k in range(MAX_INTRUDERS) if M[k, r]]}
 
 
 def _valid(obs: dict) -> bool:
@@ -328,25 +329,20 @@ def analyse(engine: Engine, samples: int = SAMPLES, seed: int = 0) -> Analysis:
     c = engine.compiled
     atoms = atoms_of(engine)
     O, I, M = witnesses(engine, samples, seed)
-    F = engine._batch_features(O, I, M)
-    H = engine._hit_matrix(O, I, M, F)
-    n = len(M)
-    first = np.where(H.any(axis=1), H.argmax(axis=1), -1)
+    F, hits = engine.evaluate(O, I, M)
+    H = np.stack(hits, axis=1)
+    n = len(H)
+    first, _ = first_hits(hits, n)
     selected = np.array([engine.rule_actions[k] if k >= 0 else "hold" for k in first], dtype=object)
-    extra = action_columns(np.array([ACTIONS.index(a) for a in selected], dtype=np.int8))
-    rule_atoms = compile_batch({a.text: a.expr for a in atoms if not a.override}, c.scope, engine.seed)
-    over_atoms = compile_batch({a.text: a.expr for a in atoms if a.override}, c.override_scope, engine.seed)
-    cols = []
-    for a in atoms:
-        fn = (over_atoms if a.override else rule_atoms)[a.text]
-        cols.append(np.broadcast_to(fn(O, I, M, engine.parameters, F, extra), (n,)))
-    T = np.stack(cols, axis=1) if cols else np.zeros((n, 0), bool)
-    over = np.full(n, None, dtype=object)
-    pending = first >= 0
-    for r, _ in c.overrides:
-        fired = np.broadcast_to(engine._overrides["b"][r.id](O, I, M, engine.parameters, F, extra), (n,)) & pending
-        over[fired] = r.id
-        pending &= ~fired
+    codes = np.array([ACTIONS.index(a) for a in selected], dtype=np.int8)
+    rule_atoms = compile_table({a.text: a.expr for a in atoms if not a.override}, c.scope, engine.seed)
+    over_atoms = compile_table({a.text: a.expr for a in atoms if a.override}, c.override_scope, engine.seed)
+    cols = iter(rule_atoms(O, I, M, engine.parameters, F, {})[1])
+    over_cols = iter(over_atoms(O, I, M, engine.parameters, F, {"action_code": codes, "action": selected})[1])
+    T = np.stack([next(over_cols if a.override else cols) for a in atoms], axis=1) if atoms else np.zeros((n, 0), bool)
+    over_first, _ = first_hits(engine.override_hits(O, I, M, F, codes), n)
+    over_ids = [r.id for r, _ in c.overrides]
+    over = np.array([over_ids[k] if k >= 0 and first[r] >= 0 else None for r, k in enumerate(over_first)], dtype=object)
     key = np.concatenate([T, H], axis=1)
     _, idx = np.unique(key, axis=0, return_index=True)
     cells = []

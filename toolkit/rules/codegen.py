@@ -1,8 +1,9 @@
 """Compile checked condition trees to Python source, scalar and numpy-batched.
 
 Scalar: `O` ownship dict, `I` tuple of intruder dicts (missing slots are MISSING), `P`
-parameters, `F` features, `X` extras. Batch: the same names bound to numpy arrays, O[f]
-of shape (n,), I[f] of shape (n, 2), M the (n, 2) presence mask.
+parameters, `F` features, `X` extras; one lambda per expression. Batch: the same names
+bound to numpy arrays, O[f] of shape (n,), I[f] and the presence mask M slot-major, shape
+(2, n); one straight-line kernel per table (features + rules, or the overrides).
 
 Missing values (an absent intruder slot, a null time to collision) are NaN: every
 comparison with NaN is false in both flavours, so the two agree by construction. Only
@@ -16,6 +17,7 @@ import ast
 import functools
 import hashlib
 import math
+import re
 from typing import Any, Callable
 
 import numpy as np
@@ -43,12 +45,10 @@ def _div(a, b):
 
 
 class _Gen:
-    def __init__(self, batch: bool):
-        self.batch = batch
-        self.where = "None"  # batch: name of the rows an enclosing `and` still needs
+    """One observation: a Python expression over plain dicts and floats."""
 
     def __call__(self, node: ast.AST, loop: str | None = None) -> str:
-        g, b = self, self.batch
+        g = self
         if isinstance(node, ast.Constant):
             return repr(node.value)
         if isinstance(node, ast.Name):
@@ -59,72 +59,148 @@ class _Gen:
                 return str(n == "true")
             if n == "intruders":
                 return "I"
-            ref = f"{node._kind}[{n!r}]"  # type: ignore[attr-defined]
-            return f"_np.asarray({ref})[..., None]" if b and loop and node._kind != "P" else ref  # type: ignore
+            return f"{node._kind}[{n!r}]"  # type: ignore[attr-defined]
         if isinstance(node, ast.Attribute):
             if isinstance(node.value, ast.Name) and node.value.id == "ownship":
-                return f"O[{node.attr!r}][:, None]" if b and loop else f"O[{node.attr!r}]"
+                return f"O[{node.attr!r}]"
             if isinstance(node.value, ast.Name) and node.value.id == loop:
-                return f"I[{node.attr!r}]" if b else f"_I[{node.attr!r}]"
-            k = node.value.slice.value
-            sub = f"I[{node.attr!r}][:, {k}]" if b else f"I[{k}][{node.attr!r}]"
-            return f"{sub}[:, None]" if b and loop else sub
-        if isinstance(node, ast.BoolOp) and b and not loop and isinstance(node.op, ast.And):
-            outer, self.where = self.where, "_W"
-            parts = [f"lambda _W: {g(v, loop)}" for v in node.values]
-            self.where = outer
-            return f"_seq_and({outer}, [{', '.join(parts)}])"
+                return f"_I[{node.attr!r}]"
+            return f"I[{node.value.slice.value}][{node.attr!r}]"
         if isinstance(node, ast.BoolOp):
-            op = (" & " if isinstance(node.op, ast.And) else " | ") if b else \
-                (" and " if isinstance(node.op, ast.And) else " or ")
+            op = " and " if isinstance(node.op, ast.And) else " or "
             return "(" + op.join(g(v, loop) for v in node.values) + ")"
         if isinstance(node, ast.UnaryOp):
             if isinstance(node.op, ast.Not):
-                return f"(~{g(node.operand, loop)})" if b else f"(not {g(node.operand, loop)})"
+                return f"(not {g(node.operand, loop)})"
             return f"({'-' if isinstance(node.op, ast.USub) else '+'}{g(node.operand, loop)})"
         if isinstance(node, ast.BinOp):
-            if isinstance(node.op, ast.Div) and not b:
+            if isinstance(node.op, ast.Div):
                 return f"_div({g(node.left, loop)}, {g(node.right, loop)})"
             return f"({g(node.left, loop)} {ARITH[type(node.op)]} {g(node.right, loop)})"
         if isinstance(node, ast.Compare):
             parts, left = [], node.left
             for op, right in zip(node.ops, node.comparators):
-                code = _action_code(left, right) if b else None
-                parts.append(f"(X['action_code'] {CMP[type(op)]} {code})" if code is not None else
-                             f"({g(left, loop)} {CMP[type(op)]} {g(right, loop)})")
+                parts.append(f"({g(left, loop)} {CMP[type(op)]} {g(right, loop)})")
                 left = right
-            return "(" + (" & " if b else " and ").join(parts) + ")"
+            return "(" + " and ".join(parts) + ")"
         if isinstance(node, ast.IfExp):
-            if b:
-                return f"_np.where({g(node.test, loop)}, {g(node.body, loop)}, {g(node.orelse, loop)})"
             return f"({g(node.body, loop)} if {g(node.test, loop)} else {g(node.orelse, loop)})"
         if isinstance(node, ast.Call):
             fn = node.func.id
             if fn in ("any", "all"):
                 gen = node.args[0]
                 var = gen.generators[0].target.id
-                conds = [gen.elt, *gen.generators[0].ifs]
-                if b:
-                    body = " & ".join(f"_np.broadcast_to({g(c, var)}, M.shape)" for c in conds[1:])
-                    elt = f"_np.broadcast_to({g(gen.elt, var)}, M.shape)"
-                    guard = f"(M & {body})" if body else "M"
-                    return f"_any2({guard} & {elt})" if fn == "any" else f"_all2(~{guard} | {elt})"
-                ifs = "".join(f" if {g(c, var)}" for c in conds[1:])
+                ifs = "".join(f" if {g(c, var)}" for c in gen.generators[0].ifs)
                 return f"{fn}({g(gen.elt, var)} for _I in I if _I is not MISSING{ifs})"
             if fn == "len":
-                return ("_len2(M)[:, None]" if loop else "_len2(M)") if b else "sum(1 for _I in I if _I is not MISSING)"
+                return "sum(1 for _I in I if _I is not MISSING)"
+            args = [g(a, loop) for a in node.args]
+            if fn == "known":
+                return f"({args[0]} == {args[0]})"
+            return f"{'_coin' if fn == 'coin' else fn}({', '.join(args)})"
+        raise ExprError("internal: unexpected node", ast.unparse(node))
+
+
+def _has_coin(node: ast.AST) -> bool:
+    return any(isinstance(n, ast.Call) and getattr(n.func, "id", None) == "coin" for n in ast.walk(node))
+
+
+class _Kernel:
+    """Many observations: one straight-line numpy function for a whole table of expressions.
+
+    Every distinct subexpression is computed once (value numbering on the generated source),
+    so an atom shared by several features, or a feature shared by several rules, costs one
+    numpy pass. Intruder columns are slot-major, shape (slots, n), so every pass over a slot
+    is contiguous and ownship columns (n,) broadcast against them as they are.
+    """
+
+    def __init__(self):
+        self.lines: list[str] = []
+        self.memo: dict[str, str] = {}
+        self.features: dict[str, str] = {}  # feature name -> its temporary
+        self.where = "None"  # the rows an enclosing `and` still needs (for the coin)
+
+    def emit(self, src: str) -> str:
+        name = self.memo.get(src)
+        if name is None:
+            name = self.memo[src] = f"_t{len(self.memo)}"
+            self.lines.append(f"{name} = {src}")
+        return name
+
+    def __call__(self, node: ast.AST, loop: str | None = None) -> str:
+        g = self
+        if isinstance(node, ast.Constant):
+            return repr(node.value)
+        if isinstance(node, ast.Name):
+            n = node.id
+            if n in ("true", "false"):
+                return str(n == "true")
+            if node._kind == "F" and n in self.features:  # type: ignore[attr-defined]
+                return self.features[n]
+            return f"{node._kind}[{n!r}]"  # type: ignore[attr-defined]
+        if isinstance(node, ast.Attribute):
+            if isinstance(node.value, ast.Name) and node.value.id == "ownship":
+                return f"O[{node.attr!r}]"
+            if isinstance(node.value, ast.Name) and node.value.id == loop:
+                return f"I[{node.attr!r}]"
+            return f"I[{node.attr!r}][{node.value.slice.value}]"
+        if isinstance(node, ast.BoolOp) and isinstance(node.op, ast.And):
+            # pure operands first, so a coin runs only on the rows they leave open
+            values = sorted(node.values, key=_has_coin)
+            acc = g(values[0], loop)
+            for v in values[1:]:
+                outer = self.where
+                if loop is None and _has_coin(v):
+                    self.where = acc if outer == "None" else self.emit(f"({acc} & {outer})")
+                right, self.where = g(v, loop), outer
+                acc = self.emit(f"({acc} & {right})")
+            return acc
+        if isinstance(node, ast.BoolOp):
+            acc = g(node.values[0], loop)
+            for v in node.values[1:]:
+                acc = self.emit(f"({acc} | {g(v, loop)})")
+            return acc
+        if isinstance(node, ast.UnaryOp):
+            if isinstance(node.op, ast.Not):
+                return self.emit(f"_np.logical_not({g(node.operand, loop)})")
+            return self.emit(f"({'-' if isinstance(node.op, ast.USub) else '+'}{g(node.operand, loop)})")
+        if isinstance(node, ast.BinOp):
+            return self.emit(f"({g(node.left, loop)} {ARITH[type(node.op)]} {g(node.right, loop)})")
+        if isinstance(node, ast.Compare):
+            acc, left = None, node.left
+            for op, right in zip(node.ops, node.comparators):
+                code = _action_code(left, right)
+                part = self.emit(f"(X['action_code'] {CMP[type(op)]} {code})" if code is not None else
+                                 f"({g(left, loop)} {CMP[type(op)]} {g(right, loop)})")
+                acc = part if acc is None else self.emit(f"({acc} & {part})")
+                left = right
+            return acc
+        if isinstance(node, ast.IfExp):
+            return self.emit(f"_np.where({g(node.test, loop)}, {g(node.body, loop)}, {g(node.orelse, loop)})")
+        if isinstance(node, ast.Call):
+            fn = node.func.id
+            if fn in ("any", "all"):
+                gen = node.args[0]
+                var = gen.generators[0].target.id
+                guard = "M"
+                for c in gen.generators[0].ifs:
+                    guard = self.emit(f"({guard} & {g(c, var)})")
+                elt = g(gen.elt, var)
+                if fn == "any":
+                    return self.emit(f"_np.logical_or.reduce({self.emit(f'({guard} & {elt})')}, axis=0)")
+                return self.emit(f"_np.logical_and.reduce({self.emit(f'(~{guard} | {elt})')}, axis=0)")
+            if fn == "len":
+                return self.emit("M.sum(axis=0, dtype=_np.float64)")  # a number, as in the scalar path
             args = [g(a, loop) for a in node.args]
             if fn == "coin":
-                return f"_coin({', '.join(args)}, {'None' if loop else self.where})" if b else f"_coin({', '.join(args)})"
+                return self.emit(f"_coin({args[0]}, {args[1]}, {'None' if loop else self.where})")
             if fn == "known":
-                return f"(~_np.isnan({args[0]}))" if b else f"({args[0]} == {args[0]})"
-            if b:
-                npfn = {"min": "_np.minimum", "max": "_np.maximum", "abs": "_np.abs"}[fn]
-                out = args[0]
-                for a in args[1:]:
-                    out = f"{npfn}({out}, {a})"
-                return out if fn != "abs" else f"_np.abs({args[0]})"
-            return f"{fn}({', '.join(args)})"
+                return self.emit(f"_np.logical_not(_np.isnan({args[0]}))")
+            npfn = {"min": "_np.minimum", "max": "_np.maximum", "abs": "_np.abs"}[fn]
+            acc = args[0] if fn != "abs" else self.emit(f"_np.abs({args[0]})")
+            for a in args[1:]:
+                acc = self.emit(f"{npfn}({acc}, {a})")
+            return acc
         raise ExprError("internal: unexpected node", ast.unparse(node))
 
 
@@ -147,78 +223,105 @@ def mark_kinds(tree: ast.AST, scope: Scope) -> None:
 def compile_scalar(exprs: dict[str, Expr], scope: Scope, seed: int) -> dict[str, Callable]:
     """name -> f(O, I, P, F, X) evaluating one observation."""
     env = {"_div": _div, "MISSING": MISSING, "_coin": lambda a, b: coin_value(seed, a, b)}
-    return _compile(exprs, scope, _Gen(False), env)
-
-
-def compile_batch(exprs: dict[str, Expr], scope: Scope, seed: int) -> dict[str, Callable]:
-    """name -> f(O, I, M, P, F, X) evaluating arrays of observations."""
-    def coin(a, b, where):
-        a, b = np.broadcast_arrays(a, b)
-        out = np.zeros(a.shape, bool)
-        rows = np.ones(a.shape, bool) if where is None else np.broadcast_to(where, a.shape)
-        out[rows] = [coin_value(seed, x, y) for x, y in zip(a[rows], b[rows])]
-        return out
-
-    env = {"_np": np, "_coin": coin, "_seq_and": _seq_and, "_any2": _any2, "_all2": _all2,
-           "_len2": _len2}
-    return _compile(exprs, scope, _Gen(True), env)
-
-
-def _any2(v: np.ndarray) -> np.ndarray:
-    """Reduce over the two intruder slots; column ops are ~25x faster than .any(axis=1)."""
-    return v[:, 0] | v[:, 1]
-
-
-def _all2(v: np.ndarray) -> np.ndarray:
-    return v[:, 0] & v[:, 1]
-
-
-def _len2(m: np.ndarray) -> np.ndarray:
-    return m[:, 0].astype(np.int8) + m[:, 1]
-
-
-def _seq_and(where, parts):
-    """`a and b and ...` over arrays, telling each operand which rows can still be true.
-
-    Expensive operands (the coin) then run only on those rows; rows outside `where` are
-    don't-cares, since an enclosing `and` already rules them out.
-    """
-    acc = None
-    for part in parts:
-        rows = where if acc is None else acc if where is None else acc & where
-        value = part(rows)
-        acc = value if acc is None else acc & value
-    return acc
-
-
-def _compile(exprs, scope, gen, env) -> dict[str, Callable]:
-    args = "O, I, M, P, F, X" if gen.batch else "O, I, P, F, X"
     out = {}
     for name, e in exprs.items():
         mark_kinds(e.tree, scope)
-        src = f"lambda {args}: {gen(e.tree)}"
+        src = f"lambda O, I, P, F, X: {_Gen()(e.tree)}"
         out[name] = eval(compile(src, f"<{name}>", "eval"), dict(env))  # checked tree only
         out[name].source = src
     return out
+
+
+def compile_table(exprs: dict[str, Expr], scope: Scope, seed: int,
+                  features: dict[str, Expr] | None = None) -> Callable:
+    """One kernel f(O, I, M, P, F, X) -> (features, [one column per expression]).
+
+    `features` (in spec order) are computed inside the kernel and returned, so rules share
+    them; without them the kernel reads precomputed ones from F. Columns have shape (n,).
+    """
+    memo: dict[tuple[str, str], bool] = {}
+
+    def coin(a, b, where):
+        a, b = np.broadcast_arrays(a, b)
+        out = np.zeros(a.shape, bool)
+        rows = np.flatnonzero(np.broadcast_to(True if where is None else where, a.shape))
+        a, b, flat = a.reshape(-1), b.reshape(-1), out.reshape(-1)
+        pairs = list(zip(a[rows].tolist(), b[rows].tolist()))
+        if len(memo) > 1 << 16:  # bounded, for engines that live over many episodes
+            memo.clear()
+        for p in set(pairs).difference(memo):
+            memo[p] = coin_value(seed, *p)
+        flat[rows] = [memo[p] for p in pairs]
+        return out
+
+    k = _Kernel()
+    for name, e in (features or {}).items():
+        mark_kinds(e.tree, scope)
+        k.features[name] = k(e.tree)
+    outputs = []
+    for e in exprs.values():
+        mark_kinds(e.tree, scope)
+        outputs.append(k(e.tree))
+    body = "".join(f"        {line}\n" for line in _free_dead(k.lines, {*k.features.values(), *outputs})) \
+        or "        pass\n"
+    feats = ", ".join(f"{name!r}: _b({t}, n)" for name, t in k.features.items())
+    src = (f"def kernel(O, I, M, P, F, X):\n    n = M.shape[1]\n    with _np.errstate(all='ignore'):\n{body}"
+           f"    return {{{feats}}}, [{', '.join(f'_b({t}, n)' for t in outputs)}]\n")
+    env = {"_np": np, "_coin": coin, "_b": lambda v, n: np.broadcast_to(v, (n,))}
+    exec(compile(src, "<rule kernel>", "exec"), env)  # checked trees only
+    env["kernel"].source = src
+    return env["kernel"]
+
+
+def _free_dead(lines: list[str], keep: set[str]) -> list[str]:
+    """`del` each temporary after its last use: a smaller working set stays in cache (~25%)."""
+    last = {}
+    for k, line in enumerate(lines):
+        for name in re.findall(r"\b_t\d+\b", line.split(" = ", 1)[1]):
+            last[name] = k
+    out = []
+    for k, line in enumerate(lines):
+        out.append(line)
+        dead = sorted((v for v, j in last.items() if j == k and v not in keep), key=lambda v: int(v[2:]))
+        if dead:
+            out.append(f"del {', '.join(dead)}")
+    return out
+
+
+def fields_of(exprs) -> tuple[list[str], list[str]]:
+    """The ownship and intruder fields that these expressions read (what batch_inputs needs)."""
+    own, intr = set(), set()
+    for e in exprs:
+        for node in ast.walk(e.tree):
+            if isinstance(node, ast.Attribute):
+                (own if isinstance(node.value, ast.Name) and node.value.id == "ownship" else intr).add(node.attr)
+    return [f for f in OWNSHIP_TYPES if f in own], [f for f in INTRUDER_TYPES if f in intr]
 
 
 def _dtype(t: str):
     return bool if t == BOOL else object if t == STR else float
 
 
-def batch_inputs(observations) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
-    """Column arrays (O, I, M) of a list of Observation (or dicts of the same shape)."""
-    rows = [o if isinstance(o, dict) else o.model_dump() for o in observations]
-    own = [r["ownship"] for r in rows]
-    O = {f: np.array([o[f] for o in own], dtype=_dtype(t)) for f, t in OWNSHIP_TYPES.items()}
-    M = np.array([[k < len(r["intruders"]) for k in range(MAX_INTRUDERS)] for r in rows], dtype=bool)
-    M = M.reshape(len(rows), MAX_INTRUDERS)
+def batch_inputs(observations, fields: tuple[list[str], list[str]] | None = None
+                 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
+    """Column arrays (O, I, M) of a list of Observation (or dicts of the same shape).
+
+    O[f] has shape (n,); intruder columns I[f] and the presence mask M are slot-major,
+    shape (MAX_INTRUDERS, n). `fields` (ownship, intruder names; see fields_of) limits the
+    columns to those a spec reads. Missing values are MISSING (NaN for numbers).
+    """
+    own_fields, intr_fields = fields or (list(OWNSHIP_TYPES), list(INTRUDER_TYPES))
+    owns = [o["ownship"] if isinstance(o, dict) else o.ownship.__dict__ for o in observations]
+    intrs = [o["intruders"] if isinstance(o, dict) else [i.__dict__ for i in o.intruders] for o in observations]
+    O = {f: np.array([o[f] for o in owns], dtype=_dtype(OWNSHIP_TYPES[f])) for f in own_fields}
+    M = np.array([[k < len(r) for r in intrs] for k in range(MAX_INTRUDERS)], dtype=bool)
+    M = M.reshape(MAX_INTRUDERS, len(owns))
     I = {}
-    for f, t in INTRUDER_TYPES.items():
+    for f in intr_fields:
         miss = MISSING[f]
-        col = [[(miss if (v := i.get(f, miss)) is None else v) for i in r["intruders"][:MAX_INTRUDERS]]
-               + [miss] * (MAX_INTRUDERS - len(r["intruders"])) for r in rows]
-        I[f] = np.array(col, dtype=_dtype(t)).reshape(len(rows), MAX_INTRUDERS)
+        col = [[(miss if (v := r[k].get(f, miss)) is None else v) if k < len(r) else miss for r in intrs]
+               for k in range(MAX_INTRUDERS)]
+        I[f] = np.array(col, dtype=_dtype(INTRUDER_TYPES[f])).reshape(MAX_INTRUDERS, len(owns))
     return O, I, M
 
 

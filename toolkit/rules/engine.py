@@ -1,8 +1,8 @@
 """The native rule engine: a compiled spec evaluated one observation at a time or as a batch.
 
 Both paths come from the same checked trees (toolkit.rules.codegen); the batch path
-evaluates every rule over numpy columns and picks the first hit with argmax, which is
-what makes labelling large datasets cheap.
+evaluates the whole table as one numpy kernel over columns and picks the first hit by
+table lookup, which is what makes labelling large datasets cheap.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from toolkit.rules.codegen import batch_inputs, compile_batch, compile_scalar, scalar_inputs
+from toolkit.rules.codegen import batch_inputs, compile_scalar, compile_table, fields_of, scalar_inputs
 from toolkit.spec.observation import ACTIONS
 from toolkit.spec.rules import CompiledSpec, load_rulespec
 
@@ -33,9 +33,24 @@ class Decision:
         return asdict(self)
 
 
-def action_columns(codes: np.ndarray) -> dict[str, np.ndarray]:
-    """What an override's `action` reads in a batch: the names, and codes for `action == '...'`."""
-    return {"action": np.array(ACTIONS, dtype=object)[codes], "action_code": codes}
+def first_hits(hits: list[np.ndarray], n: int, count: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """Per row, the index of the first column that holds (-1: none) and, if asked, how many hold.
+
+    A branch-free chain, last column first: first += hit * (k - first), in place on small
+    integers; a chain of np.where over unpredictable masks costs ~4 ns per row and column.
+    """
+    dtype = np.int8 if len(hits) < 127 else np.int16
+    first, step = np.full(n, -1, dtype=dtype), np.empty(n, dtype=dtype)
+    for k in reversed(range(len(hits))):
+        np.subtract(dtype(k), first, out=step)
+        np.multiply(step, hits[k].view(np.int8), out=step)
+        first += step
+    counts = None
+    if count:
+        counts = np.zeros(n, dtype=np.int16)
+        for h in hits:
+            counts += h
+    return first, counts
 
 
 class Engine:
@@ -49,34 +64,39 @@ class Engine:
         self.rule_ids = [r.id for r, _ in compiled.rules]
         self.rule_actions = [r.then for r, _ in compiled.rules]
         self._rule_codes = np.array([ACTIONS.index(a) for a in self.rule_actions], dtype=np.int8)
-        self._features = {"s": compile_scalar(compiled.features, compiled.scope, seed),
-                          "b": compile_batch(compiled.features, compiled.scope, seed)}
         rules = {r.id: e for r, e in compiled.rules}
         overrides = {r.id: e for r, e in compiled.overrides}
-        self._rules = {"s": compile_scalar(rules, compiled.scope, seed),
-                       "b": compile_batch(rules, compiled.scope, seed)}
-        self._overrides = {"s": compile_scalar(overrides, compiled.override_scope, seed),
-                           "b": compile_batch(overrides, compiled.override_scope, seed)}
+        self._features = compile_scalar(compiled.features, compiled.scope, seed)
+        self._rules = compile_scalar(rules, compiled.scope, seed)
+        self._overrides = compile_scalar(overrides, compiled.override_scope, seed)
+        self._override_codes = [ACTIONS.index(r.then) for r, _ in compiled.overrides]
+        self._kernel = compile_table(rules, compiled.scope, seed, features=compiled.features)
+        self._override_kernel = compile_table(overrides, compiled.override_scope, seed)
+        self._action_names = "X['action']" in self._override_kernel.source  # else codes suffice
+        self.fields = fields_of([*compiled.features.values(), *rules.values(), *overrides.values()])
 
     # -- one observation -------------------------------------------------------------
     def features(self, observation) -> dict[str, Any]:
         O, I = scalar_inputs(observation)
+        return self._scalar_features(O, I)
+
+    def _scalar_features(self, O, I) -> dict[str, Any]:
         F: dict[str, Any] = {}
-        for name, fn in self._features["s"].items():
+        for name, fn in self._features.items():
             F[name] = fn(O, I, self.parameters, F, {})
         return F
 
     def hits(self, observation) -> list[str]:
         """Ids of every rule whose condition holds, in spec order."""
         O, I = scalar_inputs(observation)
-        F = self.features(observation)
-        return [rid for rid, fn in self._rules["s"].items() if fn(O, I, self.parameters, F, {})]
+        F = self._scalar_features(O, I)
+        return [rid for rid, fn in self._rules.items() if fn(O, I, self.parameters, F, {})]
 
     def decide(self, observation) -> Decision:
         O, I = scalar_inputs(observation)
-        F = self.features(observation)
+        F = self._scalar_features(O, I)
         selected = None
-        for rid, fn in self._rules["s"].items():
+        for rid, fn in self._rules.items():
             if fn(O, I, self.parameters, F, {}):
                 if selected is None:
                     selected = rid
@@ -87,66 +107,59 @@ class Engine:
         if selected is None:
             raise EngineError(f"no rule fires for ownship {O['id']!r} (a gap: run `toolkit rules check`)")
         action = self.rule_actions[self.rule_ids.index(selected)]
-        return self._override(O, I, F, selected, action)
+        over = self._override_id(O, I, F, action)
+        final = action if over is None else next(r.then for r, _ in self.compiled.overrides if r.id == over)
+        return Decision(final, selected, action, over)
 
-    def _override(self, O, I, F, rule_id: str, action: str) -> Decision:
+    def override(self, observation, action: str) -> str | None:
+        """The id of the override that would replace `action` for this observation, if any:
+        what the safety reward asks, with the very conditions `decide` applies."""
+        O, I = scalar_inputs(observation)
+        return self._override_id(O, I, self._scalar_features(O, I), action)
+
+    def _override_id(self, O, I, F, action: str) -> str | None:
         for r, _ in self.compiled.overrides:
-            if self._overrides["s"][r.id](O, I, self.parameters, F, {"action": action}):
-                return Decision(r.then, rule_id, action, r.id)
-        return Decision(action, rule_id, action, None)
+            if self._overrides[r.id](O, I, self.parameters, F, {"action": action}):
+                return r.id
+        return None
 
     # -- many observations -----------------------------------------------------------
-    def hit_matrix(self, observations: Sequence) -> np.ndarray:
-        """Boolean (n, rules) matrix of which rule conditions hold."""
-        O, I, M = batch_inputs(observations)
-        return self._hit_matrix(O, I, M, self._batch_features(O, I, M))
+    def evaluate(self, O, I, M) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
+        """Features and one truth column per rule, in spec order, from columns."""
+        return self._kernel(O, I, M, self.parameters, {}, {})
 
-    def _batch_features(self, O, I, M) -> dict[str, np.ndarray]:
-        F: dict[str, np.ndarray] = {}
-        n = len(M)
-        for name, fn in self._features["b"].items():
-            F[name] = np.broadcast_to(fn(O, I, M, self.parameters, F, {}), (n,))
-        return F
-
-    def _hit_columns(self, O, I, M, F) -> list[np.ndarray]:
-        n = len(M)
-        return [np.broadcast_to(fn(O, I, M, self.parameters, F, {}), (n,)) for fn in self._rules["b"].values()]
-
-    def _hit_matrix(self, O, I, M, F) -> np.ndarray:
-        return np.stack(self._hit_columns(O, I, M, F), axis=1)
+    def override_hits(self, O, I, M, F, selected: np.ndarray) -> list[np.ndarray]:
+        """One column per override: whether it holds for the selected action codes."""
+        X = {"action_code": selected}
+        if self._action_names:
+            X["action"] = np.array(ACTIONS, dtype=object)[selected]
+        return self._override_kernel(O, I, M, self.parameters, F, X)[1]
 
     def decide_batch(self, observations: Sequence) -> list[Decision]:
         if len(observations) == 0:
             return []
-        return self.decode(self.decide_columns(*batch_inputs(observations)))
+        return self.decode(self.decide_columns(*batch_inputs(observations, self.fields)))
 
     def decide_columns(self, O, I, M) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Decide from columns (see codegen.batch_inputs), as codes: the final action (index
         into ACTIONS), the deciding rule (index into rule_ids) and the override (index into
         the overrides, -1 for none). `decode` turns them into Decisions."""
-        n = len(M)
-        F = self._batch_features(O, I, M)
-        cols = self._hit_columns(O, I, M, F)
-        first = np.full(n, -1, dtype=np.int16)
-        for k in range(len(cols) - 1, -1, -1):  # column ops: far cheaper than argmax over a stacked matrix
-            first = np.where(cols[k], np.int16(k), first)
+        F, hits = self.evaluate(O, I, M)
+        n = M.shape[1]
+        first, count = first_hits(hits, n, count=self.spec.hit_policy == "UNIQUE")
         if (first < 0).any():
             r = int(np.argmax(first < 0))
-            raise EngineError(f"no rule fires for row {r} (ownship {O['id'][r]!r}); run `toolkit rules check`")
-        if self.spec.hit_policy == "UNIQUE":
-            count = np.sum(cols, axis=0, dtype=np.int16)
-            if (count > 1).any():
-                r = int(np.argmax(count > 1))
-                both = [self.rule_ids[k] for k in range(len(cols)) if cols[k][r]]
-                raise EngineError(f"rules {both} all fire under UNIQUE for row {r}")
-        selected = self._rule_codes[first]
-        extra = action_columns(selected)
-        action, override = selected.copy(), np.full(n, -1, dtype=np.int8)
-        pending = np.ones(n, bool)
-        for k, (r, _) in enumerate(self.compiled.overrides):
-            fired = np.broadcast_to(self._overrides["b"][r.id](O, I, M, self.parameters, F, extra), (n,)) & pending
-            action[fired], override[fired] = ACTIONS.index(r.then), k
-            pending &= ~fired
+            who = f" (ownship {O['id'][r]!r})" if "id" in O else ""
+            raise EngineError(f"no rule fires for row {r}{who}; run `toolkit rules check`")
+        if count is not None and (count > 1).any():
+            r = int(np.argmax(count > 1))
+            both = [self.rule_ids[k] for k in range(len(hits)) if hits[k][r]]
+            raise EngineError(f"rules {both} all fire under UNIQUE for row {r}")
+        selected = np.take(self._rule_codes, first)
+        override, _ = first_hits(self.override_hits(O, I, M, F, selected), n)
+        action = selected.copy()
+        for k, code in enumerate(self._override_codes):  # branch-free select, as in first_hits
+            action += (override == k).view(np.int8) * (code - action)
         return action, first, override
 
     def decode(self, codes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[Decision]:

@@ -99,6 +99,17 @@ def test_override_holds_at_the_speed_limits(shipped):
             (o["speed_mps"] - step < o["min_speed_mps"])
 
 
+def test_cells_do_not_depend_on_the_random_draws(shipped):
+    """The closure under single-field moves makes the table the same from any seed, with
+    or without random combinations (random draws alone found 875-883 of the 896 cells)."""
+    engine, result, _ = shipped
+    cells = {(c.truth, c.rule_id, c.override_id) for c in result.cells}
+    for samples, seed in [(0, 0), (5_000, 7)]:
+        other = analyse(engine, samples=samples, seed=seed)
+        assert {(c.truth, c.rule_id, c.override_id) for c in other.cells} == cells
+    assert len(cells) == 896
+
+
 def test_golden_decision_table(shipped):
     engine, result, _ = shipped
     header, rows = table_rows(engine, result)

@@ -6,7 +6,12 @@ numeric field it reads, the values where the comparison flips (found by solving 
 comparison for that field) and a hair either side become that field's candidates. Witness
 observations drawn from those candidates (every single-field sweep of a base observation,
 then seeded random combinations) are evaluated in one numpy batch; each distinct vector of
-atom truth values is a feasible cell of the predicate space, with its first witness.
+atom truth values (and rule hits) is a feasible cell of the predicate space, with its first
+witness. The cells are then closed under single-field moves: every field of each new cell's
+witness (an intruder field one slot at a time, and the intruder count) is set to each of its
+candidates, until no move finds a new cell. Random draws alone miss rare cells (200,000 of
+them found 875-883 of the shipped spec's 896, depending on the seed); the closure finds all
+896 from any seed, even from the sweeps alone.
 
 Over the cells we report gaps (no rule fires), overlaps under UNIQUE, rules masked under
 FIRST (never the first hit) and overrides that can never fire, each with a witness.
@@ -27,7 +32,7 @@ from toolkit.rules.engine import Engine, first_hits
 from toolkit.spec.expr import BOOL, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, Expr
 from toolkit.spec.observation import ACTIONS, Intruder, Observation
 
-SAMPLES = 200_000
+SAMPLES = 50_000
 NONNEGATIVE = {"dist_to_next_wpt_m", "distance_m", "speed_mps", "min_speed_mps", "max_speed_mps",
                "desired_speed_mps", "accel_mps2", "sensing_range_m", "time_to_collision_s", "alt_m"}
 POSITIVE = {"accel_mps2", "sensing_range_m"}
@@ -275,10 +280,10 @@ def _draw(base: dict, own: dict, intr: dict, rng) -> dict:
     return obs
 
 
-def witnesses(engine: Engine, samples: int = SAMPLES, seed: int = 0) -> tuple[dict, dict, np.ndarray]:
+def witnesses(engine: Engine, samples: int = SAMPLES, seed: int = 0, found=None) -> tuple[dict, dict, np.ndarray]:
     """Columns (O, I, M) of witness observations: single-field sweeps of the base
     observation with 0, 1 and 2 intruders, then seeded random combinations of candidates."""
-    own, intr, base = candidates(engine)
+    own, intr, base = found or candidates(engine)
     sweeps = []
     for n in range(3):
         start = copy.deepcopy(base)
@@ -325,37 +330,123 @@ def _valid(obs: dict) -> bool:
 
 # -- cells and findings --------------------------------------------------------------
 
+class _Truth:
+    """Atom truth values and rule hits of witness columns: what tells cells apart."""
+
+    def __init__(self, engine: Engine, atoms: list[Atom]):
+        c = engine.compiled
+        self.engine, self.atoms = engine, atoms
+        self.rule_atoms = compile_table({a.text: a.expr for a in atoms if not a.override}, c.scope, engine.seed)
+        self.over_atoms = compile_table({a.text: a.expr for a in atoms if a.override}, c.override_scope, engine.seed)
+
+    def __call__(self, O, I, M):
+        """(T atoms, H hits, first rule, selected action codes, first override) per row."""
+        e = self.engine
+        F, hits = e.evaluate(O, I, M)
+        n = M.shape[1]
+        H = np.stack(hits, axis=1)
+        first, _ = first_hits(hits, n)
+        codes = np.take(np.array([ACTIONS.index(a) for a in e.rule_actions] + [ACTIONS.index("hold")], np.int8), first)
+        names = np.array(ACTIONS, dtype=object)[codes]
+        cols = iter(self.rule_atoms(O, I, M, e.parameters, F, {})[1])
+        over_cols = iter(self.over_atoms(O, I, M, e.parameters, F, {"action_code": codes, "action": names})[1])
+        T = np.stack([next(over_cols if a.override else cols) for a in self.atoms], axis=1) if self.atoms \
+            else np.zeros((n, 0), bool)
+        over_first, _ = first_hits(e.override_hits(O, I, M, F, codes), n)
+        return T, H, first, codes, over_first
+
+    def keys(self, O, I, M) -> np.ndarray:
+        """One opaque key per row: its atom truth vector and rule hits, packed into bytes."""
+        T, H, *_ = self(O, I, M)
+        bits = np.packbits(np.concatenate([T, H], axis=1), axis=1)
+        return np.ascontiguousarray(bits).view(f"V{bits.shape[1]}").ravel()
+
+
+def _take(O, I, M, rows):
+    return {f: v[rows] for f, v in O.items()}, {f: v[:, rows] for f, v in I.items()}, M[:, rows]
+
+
+def _join(parts):
+    return ({f: np.concatenate([p[0][f] for p in parts]) for f in parts[0][0]},
+            {f: np.concatenate([p[1][f] for p in parts], axis=1) for f in parts[0][1]},
+            np.concatenate([p[2] for p in parts], axis=1))
+
+
+def _mutations(O, I, M, rows, own: dict, intr: dict, base_intruder: dict):
+    """Copies of the given rows with one field set to each of its candidates (an intruder
+    field in one slot at a time), or with the intruder count changed; kept when valid."""
+    parts = []
+    for f, vals in own.items():
+        o, i, m = _take(O, I, M, np.repeat(rows, len(vals)))
+        o[f] = np.tile(np.asarray(vals, dtype=O[f].dtype), len(rows))
+        parts.append((o, i, m))
+    for f, vals in intr.items():
+        for k in range(MAX_INTRUDERS):
+            o, i, m = _take(O, I, M, np.repeat(rows, len(vals)))
+            col = i[f].copy()
+            col[k] = np.where(m[k], np.tile(np.asarray(vals, dtype=I[f].dtype), len(rows)), col[k])
+            i[f] = col
+            parts.append((o, i, m))
+    for count in range(MAX_INTRUDERS + 1):
+        o, i, m = _take(O, I, M, rows)
+        m = np.arange(MAX_INTRUDERS)[:, None] < count + np.zeros(len(rows), int)[None, :]
+        for f in i:
+            fill = np.asarray([base_intruder[f]], dtype=I[f].dtype)[0]
+            col = np.where(m & ~M[:, rows], fill, i[f])  # a new slot takes the base intruder
+            i[f] = np.where(m, col, MISSING[f]).astype(I[f].dtype)
+        parts.append((o, i, m))
+    o, i, m = _join(parts)
+    ok = ~m[1] | (i["distance_m"][0] <= i["distance_m"][1]) if "distance_m" in i else np.ones(m.shape[1], bool)
+    return _take(o, i, m, np.flatnonzero(ok))
+
+
+def _cells(truth: _Truth, O, I, M, own: dict, intr: dict, base_intruder: dict, rounds: int = 50):
+    """Representative rows, one per distinct key (those of the witnesses, then closed under
+    single-field changes of each new cell's witness until no new cell appears), and how
+    many rows were tried."""
+    keys = truth.keys(O, I, M)
+    uniq, idx = np.unique(keys, return_index=True)
+    seen = {bytes(u) for u in uniq.tolist()}
+    idx = np.sort(idx)
+    reps = [_take(O, I, M, idx)]
+    frontier, tried = reps[0], M.shape[1]
+    for _ in range(rounds):
+        fO, fI, fM = frontier
+        mO, mI, mM = _mutations(fO, fI, fM, np.arange(fM.shape[1]), own, intr, base_intruder)
+        if not mM.shape[1]:
+            break
+        keys = truth.keys(mO, mI, mM)
+        tried += len(keys)
+        uniq, idx = np.unique(keys, return_index=True)
+        fresh = sorted(j for u, j in zip(uniq.tolist(), idx.tolist()) if bytes(u) not in seen)
+        if not fresh:
+            break
+        seen.update(bytes(keys[j]) for j in fresh)
+        frontier = _take(mO, mI, mM, np.asarray(fresh))
+        reps.append(frontier)
+    return _join(reps), tried
+
+
 def analyse(engine: Engine, samples: int = SAMPLES, seed: int = 0) -> Analysis:
     c = engine.compiled
     atoms = atoms_of(engine)
-    O, I, M = witnesses(engine, samples, seed)
-    F, hits = engine.evaluate(O, I, M)
-    H = np.stack(hits, axis=1)
-    n = len(H)
-    first, _ = first_hits(hits, n)
-    selected = np.array([engine.rule_actions[k] if k >= 0 else "hold" for k in first], dtype=object)
-    codes = np.array([ACTIONS.index(a) for a in selected], dtype=np.int8)
-    rule_atoms = compile_table({a.text: a.expr for a in atoms if not a.override}, c.scope, engine.seed)
-    over_atoms = compile_table({a.text: a.expr for a in atoms if a.override}, c.override_scope, engine.seed)
-    cols = iter(rule_atoms(O, I, M, engine.parameters, F, {})[1])
-    over_cols = iter(over_atoms(O, I, M, engine.parameters, F, {"action_code": codes, "action": selected})[1])
-    T = np.stack([next(over_cols if a.override else cols) for a in atoms], axis=1) if atoms else np.zeros((n, 0), bool)
-    over_first, _ = first_hits(engine.override_hits(O, I, M, F, codes), n)
+    truth = _Truth(engine, atoms)
+    own, intr, base = candidates(engine)
+    O, I, M = witnesses(engine, samples, seed, (own, intr, base))
+    (O, I, M), tried = _cells(truth, O, I, M, own, intr, base["intruders"][0])
+    T, H, first, codes, over_first = truth(O, I, M)
     over_ids = [r.id for r, _ in c.overrides]
-    over = np.array([over_ids[k] if k >= 0 and first[r] >= 0 else None for r, k in enumerate(over_first)], dtype=object)
-    key = np.concatenate([T, H], axis=1)
-    _, idx = np.unique(key, axis=0, return_index=True)
     cells = []
-    for r in sorted(idx):
+    for r in range(M.shape[1]):
         hits = [engine.rule_ids[k] for k in np.flatnonzero(H[r])]
         rid = engine.rule_ids[first[r]] if first[r] >= 0 else None
-        oid = over[r]
-        final = None if rid is None else next((o.then for o, _ in c.overrides if o.id == oid), selected[r])
-        cells.append(Cell(tuple(bool(x) for x in T[r]), row(O, I, M, r), hits, rid, selected[r] if rid else None,
-                          oid, final))
+        selected = engine.rule_actions[first[r]] if rid else None
+        oid = over_ids[over_first[r]] if rid and over_first[r] >= 0 else None
+        final = None if rid is None else next((o.then for o, _ in c.overrides if o.id == oid), selected)
+        cells.append(Cell(tuple(bool(x) for x in T[r]), row(O, I, M, r), hits, rid, selected, oid, final))
     cells.sort(key=lambda cell: (engine.rule_ids.index(cell.rule_id) if cell.rule_id else -1, cell.override_id or "",
                                  tuple(not x for x in cell.truth)))
-    result = Analysis(atoms, cells, witnesses_tried=n)
+    result = Analysis(atoms, cells, witnesses_tried=tried)
     for cell in cells:
         if not cell.hits:
             result.findings.append(Finding("gap", "no rule fires", cell.witness))

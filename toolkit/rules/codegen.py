@@ -18,12 +18,13 @@ import functools
 import hashlib
 import math
 import re
+from operator import itemgetter
 from typing import Any, Callable
 
 import numpy as np
 
 from toolkit.spec.observation import ACTIONS
-from toolkit.spec.expr import ARITH, BOOL, CMP, INTRUDER_TYPES, MAX_INTRUDERS, OWNSHIP_TYPES, STR, ExprError, Expr, Scope
+from toolkit.spec.expr import ARITH, BOOL, CMP, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, STR, ExprError, Expr, Scope
 
 
 @functools.lru_cache(maxsize=1 << 16)
@@ -302,26 +303,45 @@ def _dtype(t: str):
     return bool if t == BOOL else object if t == STR else float
 
 
+def _columns(rows: list[dict], fields: list[str], types: dict[str, str]) -> dict[str, np.ndarray]:
+    """Columns of these fields, read row by row (each row's dict once: ~2x faster than a pass
+    per field over 100,000 scattered objects), one array per dtype, None -> NaN in floats."""
+    out = {}
+    for t in (NUM, BOOL, STR):
+        group = [f for f in fields if types[f] == t]
+        if group:
+            table = np.array(list(map(itemgetter(*group), rows)), dtype=_dtype(t)).reshape(len(rows), len(group))
+            out.update({f: np.ascontiguousarray(table[:, j]) for j, f in enumerate(group)})
+    return {f: out[f] for f in fields}
+
+
 def batch_inputs(observations, fields: tuple[list[str], list[str]] | None = None
                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
-    """Column arrays (O, I, M) of a list of Observation (or dicts of the same shape).
+    """Column arrays (O, I, M) of a list of Observation (or dicts of the same shape, every
+    field present).
 
     O[f] has shape (n,); intruder columns I[f] and the presence mask M are slot-major,
     shape (MAX_INTRUDERS, n). `fields` (ownship, intruder names; see fields_of) limits the
     columns to those a spec reads. Missing values are MISSING (NaN for numbers).
     """
     own_fields, intr_fields = fields or (list(OWNSHIP_TYPES), list(INTRUDER_TYPES))
-    owns = [o["ownship"] if isinstance(o, dict) else o.ownship.__dict__ for o in observations]
-    intrs = [o["intruders"] if isinstance(o, dict) else [i.__dict__ for i in o.intruders] for o in observations]
-    O = {f: np.array([o[f] for o in owns], dtype=_dtype(OWNSHIP_TYPES[f])) for f in own_fields}
-    M = np.array([[k < len(r) for r in intrs] for k in range(MAX_INTRUDERS)], dtype=bool)
-    M = M.reshape(MAX_INTRUDERS, len(owns))
-    I = {}
-    for f in intr_fields:
-        miss = MISSING[f]
-        col = [[(miss if (v := r[k].get(f, miss)) is None else v) if k < len(r) else miss for r in intrs]
-               for k in range(MAX_INTRUDERS)]
-        I[f] = np.array(col, dtype=_dtype(INTRUDER_TYPES[f])).reshape(MAX_INTRUDERS, len(owns))
+    owns: list[dict] = []
+    slots: list[list[dict]] = [[] for _ in range(MAX_INTRUDERS)]
+    counts: list[int] = []
+    for o in observations:  # appends only: no new container per row for the collector to scan
+        own, intr = (o["ownship"], o["intruders"]) if isinstance(o, dict) else (o.ownship.__dict__, o.intruders)
+        owns.append(own)
+        counts.append(len(intr))
+        for k in range(min(len(intr), MAX_INTRUDERS)):
+            slots[k].append(intr[k] if isinstance(intr[k], dict) else intr[k].__dict__)
+    n = len(owns)
+    O = _columns(owns, own_fields, OWNSHIP_TYPES)
+    M = np.arange(MAX_INTRUDERS)[:, None] < np.array(counts, dtype=np.int64).reshape(1, n)
+    I = {f: np.full((MAX_INTRUDERS, n), MISSING[f], dtype=_dtype(INTRUDER_TYPES[f])) for f in intr_fields}
+    for k in range(MAX_INTRUDERS):
+        rows = np.flatnonzero(M[k])
+        for f, col in _columns(slots[k], intr_fields, INTRUDER_TYPES).items():
+            I[f][k, rows] = col
     return O, I, M
 
 

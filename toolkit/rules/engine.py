@@ -163,10 +163,17 @@ class Engine:
         return action, first, override
 
     def decode(self, codes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[Decision]:
-        action, first, override = codes
+        """Decisions of code columns; a frozen Decision per distinct triple, shared (there are
+        at most rules x actions x overrides of them, and building 100,000 costs ~0.3 s)."""
         over_ids = [r.id for r, _ in self.compiled.overrides]
-        return [Decision(ACTIONS[a], self.rule_ids[f], self.rule_actions[f], over_ids[o] if o >= 0 else None)
-                for a, f, o in zip(action.tolist(), first.tolist(), override.tolist())]
+        made: dict[tuple[int, int, int], Decision] = {}
+
+        def make(key):
+            a, f, o = key
+            made[key] = Decision(ACTIONS[a], self.rule_ids[f], self.rule_actions[f], over_ids[o] if o >= 0 else None)
+            return made[key]
+
+        return [made.get(key) or make(key) for key in zip(*(c.tolist() for c in codes))]
 
     def explain(self, observation) -> dict[str, Any]:
         """Features, every rule's truth value and the decision, for `toolkit rules explain`."""

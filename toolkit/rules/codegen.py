@@ -45,28 +45,40 @@ def _div(a, b):
         return math.nan if a == 0 or a != a else math.copysign(math.inf, a) * math.copysign(1, b)
 
 
-class _Gen:
-    """One observation: a Python expression over plain dicts and floats."""
+class _Leaves:
+    """Constants, names and observation fields, which both flavours read the same way but for
+    where an intruder's field lives (`loop_field`, `slot_field`) and what a name means (`name`)."""
 
-    def __call__(self, node: ast.AST, loop: str | None = None) -> str:
-        g = self
+    loop_field = "_I[{attr!r}]"
+    slot_field = "I[{k}][{attr!r}]"
+
+    def name(self, node: ast.Name, loop: str | None) -> str:
+        return f"{node._kind}[{node.id!r}]"  # type: ignore[attr-defined]
+
+    def leaf(self, node: ast.AST, loop: str | None) -> str | None:
         if isinstance(node, ast.Constant):
             return repr(node.value)
         if isinstance(node, ast.Name):
-            n = node.id
-            if n == loop:
-                return "_I"
-            if n in ("true", "false"):
-                return str(n == "true")
-            if n == "intruders":
-                return "I"
-            return f"{node._kind}[{n!r}]"  # type: ignore[attr-defined]
+            return str(node.id == "true") if node.id in ("true", "false") else self.name(node, loop)
         if isinstance(node, ast.Attribute):
             if isinstance(node.value, ast.Name) and node.value.id == "ownship":
                 return f"O[{node.attr!r}]"
             if isinstance(node.value, ast.Name) and node.value.id == loop:
-                return f"_I[{node.attr!r}]"
-            return f"I[{node.value.slice.value}][{node.attr!r}]"
+                return self.loop_field.format(attr=node.attr)
+            return self.slot_field.format(k=node.value.slice.value, attr=node.attr)
+        return None
+
+
+class _Gen(_Leaves):
+    """One observation: a Python expression over plain dicts and floats."""
+
+    def name(self, node: ast.Name, loop: str | None) -> str:
+        return "_I" if node.id == loop else "I" if node.id == "intruders" else super().name(node, loop)
+
+    def __call__(self, node: ast.AST, loop: str | None = None) -> str:
+        g = self
+        if (leaf := self.leaf(node, loop)) is not None:
+            return leaf
         if isinstance(node, ast.BoolOp):
             op = " and " if isinstance(node.op, ast.And) else " or "
             return "(" + op.join(g(v, loop) for v in node.values) + ")"
@@ -106,7 +118,7 @@ def _has_coin(node: ast.AST) -> bool:
     return any(isinstance(n, ast.Call) and getattr(n.func, "id", None) == "coin" for n in ast.walk(node))
 
 
-class _Kernel:
+class _Kernel(_Leaves):
     """Many observations: one straight-line numpy function for a whole table of expressions.
 
     Every distinct subexpression is computed once (value numbering on the generated source),
@@ -114,6 +126,9 @@ class _Kernel:
     numpy pass. Intruder columns are slot-major, shape (slots, n), so every pass over a slot
     is contiguous and ownship columns (n,) broadcast against them as they are.
     """
+
+    loop_field = "I[{attr!r}]"
+    slot_field = "I[{attr!r}][{k}]"
 
     def __init__(self):
         self.lines: list[str] = []
@@ -128,23 +143,15 @@ class _Kernel:
             self.lines.append(f"{name} = {src}")
         return name
 
+    def name(self, node: ast.Name, loop: str | None) -> str:
+        if node._kind == "F" and node.id in self.features:  # type: ignore[attr-defined]
+            return self.features[node.id]
+        return super().name(node, loop)
+
     def __call__(self, node: ast.AST, loop: str | None = None) -> str:
         g = self
-        if isinstance(node, ast.Constant):
-            return repr(node.value)
-        if isinstance(node, ast.Name):
-            n = node.id
-            if n in ("true", "false"):
-                return str(n == "true")
-            if node._kind == "F" and n in self.features:  # type: ignore[attr-defined]
-                return self.features[n]
-            return f"{node._kind}[{n!r}]"  # type: ignore[attr-defined]
-        if isinstance(node, ast.Attribute):
-            if isinstance(node.value, ast.Name) and node.value.id == "ownship":
-                return f"O[{node.attr!r}]"
-            if isinstance(node.value, ast.Name) and node.value.id == loop:
-                return f"I[{node.attr!r}]"
-            return f"I[{node.attr!r}][{node.value.slice.value}]"
+        if (leaf := self.leaf(node, loop)) is not None:
+            return leaf
         if isinstance(node, ast.BoolOp) and isinstance(node.op, ast.And):
             # pure operands first, so a coin runs only on the rows they leave open
             values = sorted(node.values, key=_has_coin)

@@ -57,5 +57,8 @@ def relabel(dataset: str | Path, out: str | Path | None = None, rules: str | Pat
 
 
 def _parameters(rules: Path) -> set[str]:
-    from toolkit.spec.rules import load_rulespec
-    return set(load_rulespec(rules).parameters)
+    """The spec's parameter names, from the YAML alone (load_engine then validates it once)."""
+    from toolkit.spec.source import read_yaml
+    data = read_yaml(rules).data if rules.is_file() else None
+    params = data.get("parameters") if isinstance(data, dict) else None
+    return set(params) if isinstance(params, dict) else set()

@@ -255,17 +255,14 @@ def episode_metrics(result, llm: set[str]) -> dict[str, Any]:
 
 
 def snapshot(result, scenario, llm: set[str], label: str, path) -> None:
-    """Figure 3: the episode's tracks coloured by policy, drawn by toolkit.sim.plot.
-
-    plot_episode colours policies in sorted-name order from its palette (green first, then pink),
-    so the rule-based agents get a name that sorts first (a leading space) and show green, the
-    LLM agents pink, as in the paper's figure."""
+    """Figure 3: the episode's tracks coloured by policy, drawn by toolkit.sim.plot: the
+    rule-based agents green, the LLM agents pink (on top), as in the paper's figure."""
     from toolkit.sim.plot import plot_episode
 
-    names = {a: (f"LLM agents ({label})" if a in llm else f" {REST_NAME} agents") for a in result.outcomes}
-    outcomes = {a: replace(o, policy=names[a]) for a, o in result.outcomes.items()}
+    llm_name, rest_name = f"LLM agents ({label})", f"{REST_NAME} agents"
+    outcomes = {a: replace(o, policy=llm_name if a in llm else rest_name) for a, o in result.outcomes.items()}
     tracks = {a: t for a, t in sorted(result.trajectories.items(), key=lambda kv: kv[0] in llm)}  # LLM on top
-    plot_episode(replace(result, outcomes=outcomes, trajectories=tracks), scenario, path)
+    plot_episode(replace(result, outcomes=outcomes, trajectories=tracks), scenario, path, order=[rest_name, llm_name])
 
 
 # -- running many, with retries ------------------------------------------------------------

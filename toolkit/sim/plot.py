@@ -12,7 +12,8 @@ PALETTE = ["#2ca02c", "#e377c2", "#1f77b4", "#ff7f0e", "#9467bd", "#8c564b"]
 MARKERS = {"Route": "o", "Merge": "s", "Intersection": "D"}
 
 
-def plot_episode(result: EpisodeResult, scenario: Scenario, path) -> None:
+def plot_episode(result: EpisodeResult, scenario: Scenario, path, order: list[str] | None = None) -> None:
+    """Save the plot to `path`; policies take PALETTE's colours in `order` (default: sorted names)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -31,7 +32,8 @@ def plot_episode(result: EpisodeResult, scenario: Scenario, path) -> None:
     for wid, w in airspace.waypoints.items():
         ax.scatter(w.lon, w.lat, marker=MARKERS[w.type], s=50, color="k", zorder=3)
         ax.annotate(wid, (w.lon, w.lat), textcoords="offset points", xytext=(6, -12), fontsize=8)
-    names = sorted({o.policy for o in result.outcomes.values()})
+    present = {o.policy for o in result.outcomes.values()}
+    names = [n for n in order or [] if n in present] + sorted(present - set(order or []))
     colour = {n: PALETTE[i % len(PALETTE)] for i, n in enumerate(names)}
     for agent, track in result.trajectories.items():
         pol = result.outcomes[agent].policy

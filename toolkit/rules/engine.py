@@ -1,8 +1,8 @@
 """The native rule engine: a compiled spec evaluated one observation at a time or as a batch.
 
 Both paths come from the same checked trees (toolkit.rules.codegen); the batch path
-evaluates the whole table as one numpy kernel over columns and picks the first hit by
-table lookup, which is what makes labelling large datasets cheap.
+evaluates the whole table as one numpy kernel over columns and picks the first hit with a
+branch-free integer chain, which is what makes labelling large datasets cheap.
 """
 
 from __future__ import annotations

@@ -400,17 +400,17 @@ def _mutations(O, I, M, rows, own: dict, intr: dict, base_intruder: dict):
     return _take(o, i, m, np.flatnonzero(ok))
 
 
-def _cells(truth: _Truth, O, I, M, own: dict, intr: dict, base_intruder: dict, rounds: int = 50):
+def _cells(truth: _Truth, O, I, M, own: dict, intr: dict, base_intruder: dict):
     """Representative rows, one per distinct key (those of the witnesses, then closed under
-    single-field changes of each new cell's witness until no new cell appears), and how
-    many rows were tried."""
+    single-field changes of each new cell's witness until no new cell appears: it ends, as
+    each round adds a cell and the candidates are finite), and how many rows were tried."""
     keys = truth.keys(O, I, M)
     uniq, idx = np.unique(keys, return_index=True)
     seen = {bytes(u) for u in uniq.tolist()}
     idx = np.sort(idx)
     reps = [_take(O, I, M, idx)]
     frontier, tried = reps[0], M.shape[1]
-    for _ in range(rounds):
+    while True:
         fO, fI, fM = frontier
         mO, mI, mM = _mutations(fO, fI, fM, np.arange(fM.shape[1]), own, intr, base_intruder)
         if not mM.shape[1]:

@@ -180,3 +180,22 @@ def test_masked_rule_is_reported(tmp_path):
     p.write_text(yaml.safe_dump(spec))
     masked = [f for f in analyse(load_engine(p), samples=5_000).findings if f.kind == "masked"]
     assert [f.message for f in masked] == ["rule 'never' never decides: masked by ['brake'] under FIRST"]
+
+
+def test_two_moves_reach_rows_one_move_cannot(shipped):
+    """`--moves 2` tries every pair of single-field changes of a witness (one move changes
+    one field; two reach every pair), streamed in batches."""
+    from toolkit.rules.analysis import _neighbours, candidates
+    from toolkit.rules.codegen import batch_inputs
+
+    engine, result, _ = shipped
+    own, intr, base = candidates(engine)
+    start = batch_inputs([result.cells[0].witness])
+    speed, desired = start[0]["speed_mps"][0], start[0]["desired_speed_mps"][0]
+
+    def both_changed(moves):
+        return sum(int(((b[0]["speed_mps"] != speed) & (b[0]["desired_speed_mps"] != desired)).sum())
+                   for b in _neighbours(start, moves, own, intr, base["intruders"][0]))
+
+    assert both_changed(1) == 0
+    assert both_changed(2) == (len(own["speed_mps"]) - 1) * (len(own["desired_speed_mps"]) - 1) * 2

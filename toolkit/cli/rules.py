@@ -53,13 +53,17 @@ def read_observations(path: Path) -> list[Observation]:
     return out
 
 
+Moves = typer.Option(1, min=1, max=2, help="single-field changes the cell closure tries from each cell's "
+                     "witness: 1 (seconds) or 2 (a deeper check: ~1 minute for the shipped spec)")
+
+
 @rules_app.command()
 @friendly
 def check(spec: Path, set_: Optional[list[str]] = Set, samples: int = typer.Option(SAMPLES, help="random witnesses"),
-          seed: int = 0):
+          seed: int = 0, moves: int = Moves):
     """Schema and static analysis: gaps, overlaps under UNIQUE, rules masked under FIRST."""
     engine = _engine(spec, set_, seed)
-    result = analyse(engine, samples)
+    result = analyse(engine, samples, moves=moves)
     typer.echo(f"{spec}: {len(engine.rule_ids)} rules, {len(engine.compiled.overrides)} overrides, "
                f"{len(result.atoms)} atomic predicates, {len(result.cells)} feasible cells "
                f"({result.witnesses_tried} witnesses), hit policy {engine.spec.hit_policy}")
@@ -81,10 +85,11 @@ def check(spec: Path, set_: Optional[list[str]] = Set, samples: int = typer.Opti
 @rules_app.command()
 @friendly
 def table(spec: Path, set_: Optional[list[str]] = Set, format: TableFormat = TableFormat.markdown,
-          output_: Optional[str] = typer.Option(None, "--output", "-o"), samples: int = SAMPLES, seed: int = 0):
+          output_: Optional[str] = typer.Option(None, "--output", "-o"), samples: int = SAMPLES, seed: int = 0,
+          moves: int = Moves):
     """The complete decision table over every feasible combination of atomic predicates."""
     engine = _engine(spec, set_, seed)
-    header, rows = table_rows(engine, analyse(engine, samples))
+    header, rows = table_rows(engine, analyse(engine, samples, moves=moves))
     if format is TableFormat.csv:
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")

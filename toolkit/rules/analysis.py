@@ -11,7 +11,8 @@ witness. The cells are then closed under single-field moves: every field of each
 witness (an intruder field one slot at a time, and the intruder count) is set to each of its
 candidates, until no move finds a new cell. Random draws alone miss rare cells (200,000 of
 them found 875-883 of the shipped spec's 896, depending on the seed); the closure finds all
-896 from any seed, even from the sweeps alone.
+896 from any seed, even from the sweeps alone, and trying every pair of moves from every
+cell (`moves=2`, 33M witnesses, ~1 minute) finds no more.
 
 Over the cells we report gaps (no rule fires), overlaps under UNIQUE, rules masked under
 FIRST (never the first hit) and overrides that can never fire, each with a witness.
@@ -400,40 +401,60 @@ def _mutations(O, I, M, rows, own: dict, intr: dict, base_intruder: dict):
     return _take(o, i, m, np.flatnonzero(ok))
 
 
-def _cells(truth: _Truth, O, I, M, own: dict, intr: dict, base_intruder: dict):
-    """Representative rows, one per distinct key (those of the witnesses, then closed under
-    single-field changes of each new cell's witness until no new cell appears: it ends, as
-    each round adds a cell and the candidates are finite), and how many rows were tried."""
+def _neighbours(rows, moves: int, own: dict, intr: dict, base_intruder: dict, chunk: int = 4096):
+    """Batches of the rows within `moves` single-field changes of these rows, streamed (the
+    last layer is never held whole: two moves from the shipped spec's cells are 33M rows)."""
+    layer = rows
+    for depth in range(moves):
+        kept = []
+        for start in range(0, layer[2].shape[1], chunk):
+            part = _take(*layer, np.arange(start, min(layer[2].shape[1], start + chunk)))
+            batch = _mutations(*part, np.arange(part[2].shape[1]), own, intr, base_intruder)
+            if batch[2].shape[1]:
+                yield batch
+                if depth + 1 < moves:
+                    kept.append(batch)
+        if not kept:
+            return
+        layer = _join(kept)
+
+
+def _cells(truth: _Truth, O, I, M, own: dict, intr: dict, base_intruder: dict, moves: int = 1):
+    """Representative rows, one per distinct key (those of the witnesses, then closed: every
+    row within `moves` single-field changes of each new cell's witness is tried, until none
+    finds a new cell; it ends, as each round adds a cell and the candidates are finite), and
+    how many rows were tried."""
     keys = truth.keys(O, I, M)
     uniq, idx = np.unique(keys, return_index=True)
     seen = {bytes(u) for u in uniq.tolist()}
-    idx = np.sort(idx)
-    reps = [_take(O, I, M, idx)]
+    reps = [_take(O, I, M, np.sort(idx))]
     frontier, tried = reps[0], M.shape[1]
     while True:
-        fO, fI, fM = frontier
-        mO, mI, mM = _mutations(fO, fI, fM, np.arange(fM.shape[1]), own, intr, base_intruder)
-        if not mM.shape[1]:
-            break
-        keys = truth.keys(mO, mI, mM)
-        tried += len(keys)
-        uniq, idx = np.unique(keys, return_index=True)
-        fresh = sorted(j for u, j in zip(uniq.tolist(), idx.tolist()) if bytes(u) not in seen)
+        fresh = []
+        for batch in _neighbours(frontier, moves, own, intr, base_intruder):
+            keys = truth.keys(*batch)
+            tried += len(keys)
+            uniq, idx = np.unique(keys, return_index=True)
+            new = sorted(j for u, j in zip(uniq.tolist(), idx.tolist()) if bytes(u) not in seen)
+            if new:
+                seen.update(bytes(keys[j]) for j in new)
+                fresh.append(_take(*batch, np.asarray(new)))
         if not fresh:
             break
-        seen.update(bytes(keys[j]) for j in fresh)
-        frontier = _take(mO, mI, mM, np.asarray(fresh))
+        frontier = _join(fresh)
         reps.append(frontier)
     return _join(reps), tried
 
 
-def analyse(engine: Engine, samples: int = SAMPLES, seed: int = 0) -> Analysis:
+def analyse(engine: Engine, samples: int = SAMPLES, seed: int = 0, moves: int = 1) -> Analysis:
+    """Cells and findings. `moves`: how many single-field changes from each cell's witness the
+    closure tries (1: seconds; 2: ~1 minute for the shipped spec, a deeper check)."""
     c = engine.compiled
     atoms = atoms_of(engine)
     truth = _Truth(engine, atoms)
     own, intr, base = candidates(engine)
     O, I, M = witnesses(engine, samples, seed, (own, intr, base))
-    (O, I, M), tried = _cells(truth, O, I, M, own, intr, base["intruders"][0])
+    (O, I, M), tried = _cells(truth, O, I, M, own, intr, base["intruders"][0], moves)
     T, H, first, codes, over_first = truth(O, I, M)
     over_ids = [r.id for r, _ in c.overrides]
     cells = []

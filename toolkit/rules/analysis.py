@@ -281,10 +281,10 @@ def _draw(base: dict, own: dict, intr: dict, rng) -> dict:
     return obs
 
 
-def witnesses(engine: Engine, samples: int = SAMPLES, seed: int = 0, found=None) -> tuple[dict, dict, np.ndarray]:
+def witnesses(engine: Engine, samples: int = SAMPLES, seed: int = 0, cands=None) -> tuple[dict, dict, np.ndarray]:
     """Columns (O, I, M) of witness observations: single-field sweeps of the base
     observation with 0, 1 and 2 intruders, then seeded random combinations of candidates."""
-    own, intr, base = found or candidates(engine)
+    own, intr, base = cands or candidates(engine)  # analyse passes the ones it already has
     sweeps = []
     for n in range(3):
         start = copy.deepcopy(base)
@@ -337,6 +337,8 @@ class _Truth:
     def __init__(self, engine: Engine, atoms: list[Atom]):
         c = engine.compiled
         self.engine, self.atoms = engine, atoms
+        # the selected action per first rule; a row no rule fires (index -1) reads hold
+        self.codes = np.append(engine._rule_codes, np.int8(ACTIONS.index("hold")))
         self.rule_atoms = compile_table({a.text: a.expr for a in atoms if not a.override}, c.scope, engine.seed)
         self.over_atoms = compile_table({a.text: a.expr for a in atoms if a.override}, c.override_scope, engine.seed)
 
@@ -347,7 +349,7 @@ class _Truth:
         n = M.shape[1]
         H = np.stack(hits, axis=1)
         first, _ = first_hits(hits, n)
-        codes = np.take(np.array([ACTIONS.index(a) for a in e.rule_actions] + [ACTIONS.index("hold")], np.int8), first)
+        codes = np.take(self.codes, first)
         names = np.array(ACTIONS, dtype=object)[codes]
         cols = iter(self.rule_atoms(O, I, M, e.parameters, F, {})[1])
         over_cols = iter(self.over_atoms(O, I, M, e.parameters, F, {"action_code": codes, "action": names})[1])
@@ -390,7 +392,7 @@ def _mutations(O, I, M, rows, own: dict, intr: dict, base_intruder: dict):
             parts.append((o, i, m))
     for count in range(MAX_INTRUDERS + 1):
         o, i, m = _take(O, I, M, rows)
-        m = np.arange(MAX_INTRUDERS)[:, None] < count + np.zeros(len(rows), int)[None, :]
+        m = np.repeat(np.arange(MAX_INTRUDERS)[:, None] < count, len(rows), axis=1)
         for f in i:
             fill = np.asarray([base_intruder[f]], dtype=I[f].dtype)[0]
             col = np.where(m & ~M[:, rows], fill, i[f])  # a new slot takes the base intruder

@@ -107,21 +107,19 @@ class Engine:
         if selected is None:
             raise EngineError(f"no rule fires for ownship {O['id']!r} (a gap: run `toolkit rules check`)")
         action = self.rule_actions[self.rule_ids.index(selected)]
-        over = self._override_id(O, I, F, action)
-        final = action if over is None else next(r.then for r, _ in self.compiled.overrides if r.id == over)
-        return Decision(final, selected, action, over)
+        over = self._first_override(O, I, F, action)
+        return Decision(action, selected, action) if over is None else Decision(over.then, selected, action, over.id)
 
     def override(self, observation, action: str) -> str | None:
         """The id of the override that would replace `action` for this observation, if any:
         what the safety reward asks, with the very conditions `decide` applies."""
         O, I = scalar_inputs(observation)
-        return self._override_id(O, I, self._scalar_features(O, I), action)
+        over = self._first_override(O, I, self._scalar_features(O, I), action)
+        return None if over is None else over.id
 
-    def _override_id(self, O, I, F, action: str) -> str | None:
-        for r, _ in self.compiled.overrides:
-            if self._overrides[r.id](O, I, self.parameters, F, {"action": action}):
-                return r.id
-        return None
+    def _first_override(self, O, I, F, action: str):
+        return next((r for r, _ in self.compiled.overrides
+                     if self._overrides[r.id](O, I, self.parameters, F, {"action": action})), None)
 
     # -- many observations -----------------------------------------------------------
     def evaluate(self, O, I, M) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:

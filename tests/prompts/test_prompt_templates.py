@@ -121,7 +121,7 @@ def broken(tmp_path, name: str, old: str, new: str):
     ("user.j2", "describe('time_to_collision')", "describe('ttc')", "unknown descriptor 'ttc'"),
     ("user.j2", "{% endfor %}", "{% endfo %}", "template syntax error: Encountered unknown tag 'endfo'"),
     ("user.j2", "of type {{", "of type {{ ''.__class__ }} {{", "attribute '__class__' of 'str' object is unsafe"),
-    ("user.j2", "of type {{", "of type {{ parameters.clear() }} {{", "attribute 'clear' of 'dict' object is unsafe"),
+    ("user.j2", "of type {{", "of type {{ parameters.clear() }} {{", "has no attribute 'clear'"),
     ("system.j2", "{{ action | capitalize }}:", "{{ acton | capitalize }}:", "'acton' is undefined"),
     ("response.j2", "{{ action | capitalize }}", "{{ action | capitalise }}", "No filter named 'capitalise'"),
 ])

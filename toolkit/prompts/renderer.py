@@ -1,10 +1,15 @@
 """Prompts rendered from an observation: descriptors + Jinja templates + rule parameters.
 
-Templates (templates/system.j2, user.j2, response.j2) run in Jinja's immutable sandbox with
-StrictUndefined: they cannot reach Python internals (`''.__class__`) or change the objects they
-are given, and a typo is an error, not an empty string. Every such error names the template
-file and line; loading renders probe observations (toolkit.prompts.probes) so they surface
-before any simulation starts.
+Templates (templates/system.j2, user.j2, response.j2) run in the sandbox of
+toolkit.prompts.sandbox with StrictUndefined: they receive plain immutable data, call nothing
+but `describe` (and their own macros), read no file outside their folder and are bounded in
+output, values and work; a typo is an error, not an empty string. Every such error names the
+template file and line; loading renders probe observations (toolkit.prompts.probes) and every
+action's response so they surface before any simulation starts.
+
+The target determines the label: loading refuses a response.j2 under which two actions give the
+same text, or an action's text that the reward parser does not read back as that action (by
+default the parser of the reward spec's default pattern; evaluation passes its own).
 
 Whitespace: `trim_blocks` and `lstrip_blocks` let `{% ... %}` tags sit on their own lines
 without leaving blank ones, and `keep_trailing_newline=False` drops the newline that ends each
@@ -25,16 +30,18 @@ from pathlib import Path
 from typing import Any
 
 import jinja2
-from jinja2.sandbox import ImmutableSandboxedEnvironment
 
 from toolkit.files import sha256_file
+from toolkit.prompts import sandbox
 from toolkit.prompts.probes import probes
 from toolkit.spec.descriptors import DescriptorError, DescriptorSet, load_descriptors
 from toolkit.spec.observation import ACTIONS, Observation
+from toolkit.spec.rewards import ActionParser, ParserSpec
 from toolkit.spec.source import SpecError
 
 TEMPLATES = ("system.j2", "user.j2", "response.j2")
-_RENDER_ERRORS = (jinja2.TemplateError, DescriptorError, ArithmeticError, TypeError, ValueError, LookupError)
+_RENDER_ERRORS = (jinja2.TemplateError, DescriptorError, ArithmeticError, TypeError, ValueError, LookupError,
+                  RecursionError, MemoryError)
 
 
 def _prompt(system: str, user: str) -> list[dict[str, str]]:
@@ -64,24 +71,38 @@ class Rendered:
         return self.prompt_messages() + self.completion_messages()
 
 
-def _template_error(exc: BaseException) -> SpecError:
-    """`templates/user.j2:12: 'intruder' is undefined`: the innermost template frame of the error."""
+def _template_error(exc: BaseException, file: str | os.PathLike | None = None) -> SpecError:
+    """`templates/user.j2:12: 'intruder' is undefined`: the innermost template frame of the error
+    (`file` when no template frame is on the stack, e.g. an error while compiling)."""
     if isinstance(exc, jinja2.TemplateSyntaxError):
-        return SpecError(f"template syntax error: {exc.message}", exc.filename or exc.name, exc.lineno)
-    file = line = None
+        return SpecError(f"template syntax error: {exc.message}", exc.filename or exc.name or file, exc.lineno)
+    line = None
     tb = exc.__traceback__
     while tb is not None:  # jinja rewrites template frames to carry the template's file and line
         if "__jinja_exception__" in tb.tb_frame.f_globals:
             file, line = tb.tb_frame.f_code.co_filename, tb.tb_lineno
         tb = tb.tb_next
-    message = str(exc) if not isinstance(exc, jinja2.TemplateNotFound) else f"template {exc.name!r} not found"
-    return SpecError(message or type(exc).__name__, file, line)
+    if isinstance(exc, jinja2.TemplateNotFound):
+        message = f"template {exc.name!r} not found"
+    elif isinstance(exc, RecursionError):
+        message = "the template nests too deeply"
+    elif isinstance(exc, MemoryError):
+        message = "out of memory while rendering"
+    else:
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return SpecError(message, file, line)
+
+
+def default_parser() -> ActionParser:
+    """The reward parser of a reward spec that declares none: the default pattern over the actions."""
+    return ActionParser(ParserSpec().pattern, list(ACTIONS))
 
 
 class Renderer:
     """Renders the three messages of one sample; `load_renderer` builds it."""
 
-    def __init__(self, descriptors: DescriptorSet, templates: str | os.PathLike, parameters: dict[str, float]):
+    def __init__(self, descriptors: DescriptorSet, templates: str | os.PathLike, parameters: dict[str, float],
+                 parser: ActionParser | None = None):
         self.descriptors, self.templates = descriptors, Path(templates)
         if not self.templates.is_dir():
             raise SpecError("templates folder not found", self.templates)
@@ -89,24 +110,55 @@ class Renderer:
             if not (self.templates / name).is_file():
                 raise SpecError(f"template not found (a templates folder holds {', '.join(TEMPLATES)})",
                                 self.templates / name)
-        env = ImmutableSandboxedEnvironment(
-            loader=jinja2.FileSystemLoader(str(self.templates)), undefined=jinja2.StrictUndefined,
-            autoescape=False, trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=False,
-            auto_reload=False)  # templates are read once: an edit mid-build cannot change later samples
-        env.filters["describe"] = lambda value, name: self.describe(name, value)
-        env.globals.update(describe=self.describe, parameters=dict(parameters), actions=list(ACTIONS))
-        self._system, self._user, self._response = (self._guard(env.get_template, n) for n in TEMPLATES)
-        self.system = self._guard(self._system.render)
-        self._responses = {a: self._guard(self._response.render, action=a) for a in ACTIONS}
+
+        def describe(name: str, value: float | None) -> str:
+            return self.describe(name, value)
+
+        self._env = env = sandbox.Sandbox(self.templates, {"describe": describe},
+                                          {"parameters": dict(parameters), "actions": ACTIONS})
+        env.filters["describe"] = sandbox.bounded_filter(lambda value, name: self.describe(name, value))
+        sandbox.check_includes(env, TEMPLATES, lambda name: self._load(
+            name, lambda: env.parse(env.loader.get_source(env, name)[0], name, str(self.templates / name))))
+        self._system, self._user, self._response = (self._load(n, lambda: env.get_template(n)) for n in TEMPLATES)
+        self.system = self._render(self._system)
+        self._responses = {a: self._render(self._response, action=a) for a in ACTIONS}
+        self._check_responses(parser or default_parser())
         for obs in probes():
             self.user_prompt(obs)
 
-    @staticmethod
-    def _guard(fn, *args, **kwargs):
+    def _load(self, name: str, load):
+        """`load()` (a parse or compile of template `name`), its errors naming the file."""
         try:
-            return fn(*args, **kwargs)
+            return load()
+        except SpecError:
+            raise
         except _RENDER_ERRORS as exc:
-            raise _template_error(exc) from None
+            raise _template_error(exc, self.templates / name) from None
+
+    @staticmethod
+    def _render(template: jinja2.Template, **variables) -> str:
+        try:
+            return sandbox.render(template, **variables)
+        except SpecError:
+            raise
+        except _RENDER_ERRORS as exc:
+            raise _template_error(exc, template.filename) from None
+
+    def _check_responses(self, parser: ActionParser) -> None:
+        """Every action's response is its own text and reads back as that action (else a model
+        trained on the targets could not be scored, or every target would name one action)."""
+        where = self.templates / "response.j2"
+        seen: dict[str, str] = {}
+        for action, text in self._responses.items():
+            if text in seen:
+                raise SpecError(f"actions {seen[text]!r} and {action!r} render the same response {text!r}: "
+                                f"the target must determine the action", where)
+            seen[text] = action
+            read = parser(text)
+            if read != action:
+                raise SpecError(f"the response for {action!r} ({text!r}) reads back as "
+                                f"{'no single action' if read is None else repr(read)} with the reward parser "
+                                f"(pattern {parser.source_pattern!r})", where)
 
     def describe(self, name: str, value: float | None) -> str:
         """The descriptor word for a value: `r.describe('intruder_distance', 300) == 'unsafe'`."""
@@ -116,7 +168,8 @@ class Renderer:
 
     def user_prompt(self, observation: Observation | dict[str, Any]) -> str:
         obs = observation if isinstance(observation, Observation) else Observation.model_validate(observation)
-        return self._guard(self._user.render, ownship=obs.ownship, intruders=obs.intruders)
+        data = sandbox.freeze(obs)
+        return self._render(self._user, ownship=data["ownship"], intruders=data["intruders"])
 
     def response(self, action: str) -> str:
         if action not in self._responses:
@@ -136,16 +189,18 @@ class Renderer:
     def hashes(self) -> dict[str, str]:
         """sha256 of the descriptors after overrides and of every (non-hidden) file in the templates folder.
 
-        Every file, not just the three: a template may include or import another.
+        Every file, not just the three: a template may include or import another. Only files
+        inside the folder: a symlink out of it is never read (the loader refuses it too).
         """
-        files = sorted(p for p in self.templates.rglob("*") if p.is_file() and not p.name.startswith("."))
+        files = self._env.loader.files()
         return {"descriptors": self.descriptors.sha256,
                 **{f"templates/{p.relative_to(self.templates).as_posix()}": sha256_file(p) for p in files}}
 
 
 def load_renderer(descriptors: str | os.PathLike = "rulespecs/descriptors.yaml",
                   templates: str | os.PathLike = "templates", parameters: dict[str, float] | None = None,
-                  overrides: dict[str, Any] | None = None) -> Renderer:
-    """Load and check descriptors (with `--set`-style overrides) and templates against rule parameters."""
+                  overrides: dict[str, Any] | None = None, parser: ActionParser | None = None) -> Renderer:
+    """Load and check descriptors (with `--set`-style overrides) and templates against rule
+    parameters, and the responses against the reward `parser` (default: `default_parser()`)."""
     parameters = dict(parameters or {})
-    return Renderer(load_descriptors(descriptors, parameters, overrides), templates, parameters)
+    return Renderer(load_descriptors(descriptors, parameters, overrides), templates, parameters, parser)

@@ -49,6 +49,7 @@ from jinja2.runtime import BlockReference, LoopContext, Macro, Namespace
 from jinja2.sandbox import ImmutableSandboxedEnvironment, SecurityError, safe_range
 from jinja2.utils import Joiner, pass_context
 from jinja2.visitor import NodeTransformer
+from markupsafe import Markup
 from pydantic import BaseModel
 
 from toolkit.spec.source import SpecError
@@ -69,30 +70,34 @@ class RenderLimitError(jinja2.TemplateRuntimeError):
 
 # -- plain immutable data ---------------------------------------------------------------
 
+_SCALARS = (str, int, float, bool, type(None))
+
+
 def freeze(value: Any) -> Any:
     """Plain immutable data: mappings -> read-only mappings, sequences -> tuples, pydantic
     models and dataclasses -> their fields; numbers and strings as their exact built-in types
     (a subclass could carry methods). Anything else is refused: a template never receives an
     object it could call."""
-    if isinstance(value, BaseModel):
-        value = value.model_dump()
-    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
-        value = dataclasses.asdict(value)
-    if isinstance(value, Mapping):
-        return types.MappingProxyType({str.__str__(k) if isinstance(k, str) else freeze(k): freeze(v)
-                                       for k, v in value.items()})
-    if isinstance(value, (list, tuple)):
-        return tuple(freeze(v) for v in value)
-    if value is None or isinstance(value, bool):
+    kind = type(value)
+    if kind in _SCALARS:
         return value
-    if isinstance(value, int):
-        return int(value)
-    if isinstance(value, float):
-        return float(value)
-    if isinstance(value, str):
-        return str.__str__(value)
+    if kind is dict or isinstance(value, Mapping):
+        return types.MappingProxyType({_key(k): freeze(v) for k, v in value.items()})
+    if kind is list or kind is tuple or isinstance(value, (list, tuple)):
+        return tuple(freeze(v) for v in value)
+    if isinstance(value, BaseModel):
+        return freeze(value.model_dump())
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return freeze(dataclasses.asdict(value))
+    for plain in (bool, int, float, str):  # a subclass (numpy.float64, an enum): its plain value
+        if isinstance(value, plain):
+            return plain.__str__(value) if plain is str else plain(value)
     raise TypeError(f"templates receive plain data (mappings, sequences, numbers, strings), "
                     f"not {type(value).__name__}")
+
+
+def _key(key: Any) -> Any:
+    return key if type(key) in _SCALARS else freeze(key)
 
 
 def _plain_json(value: Any) -> Any:
@@ -168,7 +173,8 @@ class Budget:
 
     def bounded(self, value: Any) -> Any:
         """`value`, refused when it is too large to keep (see `MAX_VALUE`, `MAX_INT_BITS`)."""
-        if isinstance(value, bool) or value is None or isinstance(value, float):
+        kind = type(value)
+        if kind is float or kind is bool or value is None:
             return value
         if isinstance(value, int):
             if value.bit_length() > MAX_INT_BITS:
@@ -209,26 +215,40 @@ def render(template: jinja2.Template, **variables: Any) -> str:
 
 # -- instrumentation inserted into every template (see _Instrument) -------------------
 
-def _charge(steps: int) -> bool:
+@pass_context
+def _charge(context, steps: int) -> bool:
     active().charge(steps)
     return True
 
 
-def _concat(*values: Any) -> str:
+def _printable(value: Any) -> Any:
+    """A function's text holds its memory address, which differs between runs: refuse it."""
+    if callable(value) and not isinstance(value, jinja2.Undefined):
+        raise RenderLimitError(f"a {type(value).__name__} cannot be turned into text (call it?)")
+    return value
+
+
+@pass_context
+def _concat(context, *values: Any) -> str:
     """`a ~ b`: the parts' text, refused before it is built when it would be too large."""
     budget = active()
     for v in values:
-        budget.bounded(v)
+        budget.bounded(_printable(v))
     return budget.bounded("".join(str(v) for v in values))
 
 
-def _literal(value: Any) -> Any:
+@pass_context
+def _literal(context, value: Any) -> Any:
     return active().bounded(value)
 
 
-def _call(fn: Callable, args: list[nodes.Expr], lineno: int) -> nodes.Call:
-    """A call of this module's `fn` (imported by the compiled template: no template can shadow it)."""
-    call = nodes.Call(nodes.ImportedName(f"{__name__}.{fn.__name__}"), args, [], None, None)
+_INSTRUMENTS = {fn: f"sandbox:{fn.__name__.lstrip('_')}" for fn in (_charge, _concat, _literal)}
+
+
+def _call(fn: Callable, args: list[nodes.Expr], lineno: int) -> nodes.Filter:
+    """A call of the instrumentation `fn`, compiled as a filter (a direct call, faster than a
+    sandboxed one) under a name no template can spell."""
+    call = nodes.Filter(args[0], _INSTRUMENTS[fn], args[1:], [], None, None)
     call.set_lineno(lineno)
     return call
 
@@ -352,9 +372,12 @@ _FILTERS: dict[str, Callable | None] = {
 }
 
 
+_EAGER = frozenset({str, Markup, int, float, bool, type(None), tuple, list, dict, types.MappingProxyType, range})
+
+
 def _materialised(budget: Budget, value: Any) -> Any:
     """A lazy result (`map`, `select`, `items`) as a tuple, its size checked as it is drawn."""
-    if isinstance(value, (str, Mapping, list, tuple, set, frozenset, range)) or not isinstance(value, Iterator):
+    if type(value) in _EAGER or not isinstance(value, Iterator):
         return value
     out, size = [], 0
     for item in value:
@@ -375,7 +398,7 @@ def bounded_filter(fn: Callable, precheck: Callable | None = None) -> Callable:
     def bounded(context, value, *args, **kwargs):
         budget = active()
         budget.charge(1)
-        value = _materialised(budget, value)
+        value = _materialised(budget, _printable(value))
         if precheck is not None:
             precheck(value, *args, **kwargs)
         lead = {None: (), jinja2.utils._PassArg.context: (context,),
@@ -477,8 +500,9 @@ class Sandbox(ImmutableSandboxedEnvironment):
         self.globals = {"range": safe_range, "dict": dict, "namespace": Namespace, "joiner": Joiner,
                         **callables, **{k: freeze(v) for k, v in data.items()}}
         self.filters = {name: bounded_filter(FILTERS[name], check) for name, check in _FILTERS.items()}
+        self.filters.update({name: fn for fn, name in _INSTRUMENTS.items()})
         self.policies["json.dumps_kwargs"] = {"sort_keys": True, "default": _plain_json}
-        self._callables = (safe_range, dict, Namespace, _charge, _concat, _literal, *callables.values())
+        self._callables = (safe_range, dict, Namespace, Joiner, *callables.values())
 
     def _parse(self, source, name, filename):
         tree = _Instrument().visit(super()._parse(source, name, filename))
@@ -490,12 +514,14 @@ class Sandbox(ImmutableSandboxedEnvironment):
     def _finalize(context, value: Any) -> str:
         """Every printed value: bounded, its length charged."""
         budget = active()
-        text = str(budget.bounded(value))
+        text = str(budget.bounded(_printable(value)))
         budget.charge(len(text))
         return text
 
     def is_safe_attribute(self, obj: Any, attr: str, value: Any) -> bool:
-        if callable(value) and not (isinstance(obj, LoopContext) and attr in _LOOP_METHODS):
+        """No attribute that holds a callable, except an imported template's macros and
+        `loop.cycle`/`loop.changed`."""
+        if callable(value) and not (isinstance(value, Macro) or (isinstance(obj, LoopContext) and attr in _LOOP_METHODS)):
             return False
         return super().is_safe_attribute(obj, attr, value)
 

@@ -114,7 +114,7 @@ class Renderer:
         def describe(name: str, value: float | None) -> str:
             return self.describe(name, value)
 
-        self._env = env = sandbox.Sandbox(self.templates, {"describe": describe},
+        self.environment = env = sandbox.Sandbox(self.templates, {"describe": describe},
                                           {"parameters": dict(parameters), "actions": ACTIONS})
         env.filters["describe"] = sandbox.bounded_filter(lambda value, name: self.describe(name, value))
         sandbox.check_includes(env, TEMPLATES, lambda name: self._load(
@@ -148,12 +148,14 @@ class Renderer:
         """Every action's response is its own text and reads back as that action (else a model
         trained on the targets could not be scored, or every target would name one action)."""
         where = self.templates / "response.j2"
-        seen: dict[str, str] = {}
+        actions_of: dict[str, list[str]] = {}
         for action, text in self._responses.items():
-            if text in seen:
-                raise SpecError(f"actions {seen[text]!r} and {action!r} render the same response {text!r}: "
+            actions_of.setdefault(text, []).append(action)
+        for text, actions in actions_of.items():
+            if len(actions) > 1:
+                raise SpecError(f"actions {' and '.join(map(repr, actions))} render the same response {text!r}: "
                                 f"the target must determine the action", where)
-            seen[text] = action
+        for action, text in self._responses.items():
             read = parser(text)
             if read != action:
                 raise SpecError(f"the response for {action!r} ({text!r}) reads back as "
@@ -192,7 +194,7 @@ class Renderer:
         Every file, not just the three: a template may include or import another. Only files
         inside the folder: a symlink out of it is never read (the loader refuses it too).
         """
-        files = self._env.loader.files()
+        files = self.environment.loader.files()
         return {"descriptors": self.descriptors.sha256,
                 **{f"templates/{p.relative_to(self.templates).as_posix()}": sha256_file(p) for p in files}}
 

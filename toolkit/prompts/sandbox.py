@@ -389,16 +389,17 @@ def _materialised(budget: Budget, value: Any) -> Any:
     return tuple(out)
 
 
-def bounded_filter(fn: Callable, precheck: Callable | None = None) -> Callable:
-    """`fn` as a filter whose value, arguments and result are bounded. It takes the context
-    (so Jinja never folds it at compile time, outside any budget) and passes on what `fn` asks for."""
+def bounded_filter(fn: Callable, precheck: Callable | None = None, of_text: bool = True) -> Callable:
+    """`fn` as a filter whose value, arguments and result are bounded (and whose value is no
+    function when it may become text, `of_text`). It takes the context (so Jinja never folds
+    it at compile time, outside any budget) and passes on what `fn` asks for."""
     wants = jinja2.utils._PassArg.from_obj(fn)
 
     @pass_context
     def bounded(context, value, *args, **kwargs):
         budget = active()
         budget.charge(1)
-        value = _materialised(budget, _printable(value))
+        value = _materialised(budget, _printable(value) if of_text else value)
         if precheck is not None:
             precheck(value, *args, **kwargs)
         lead = {None: (), jinja2.utils._PassArg.context: (context,),
@@ -480,7 +481,8 @@ def _check_binop(operator: str, left: Any, right: Any, budget: Budget) -> None:
             return
         seq, n = (left, right) if isinstance(right, int) else (right, left)
         if isinstance(n, int) and isinstance(seq, (str, list, tuple)) and n > 0:
-            if n > MAX_VALUE or budget.weight(seq) * n > MAX_VALUE:
+            size = len(seq) if isinstance(seq, str) else budget.weight(seq)
+            if n > MAX_VALUE or size * n > MAX_VALUE:
                 raise RenderLimitError(f"value too large (over {MAX_VALUE:,} characters)")
     elif operator == "%" and isinstance(left, str):
         _check_printf(left)
@@ -499,7 +501,8 @@ class Sandbox(ImmutableSandboxedEnvironment):
                          finalize=self._finalize)
         self.globals = {"range": safe_range, "dict": dict, "namespace": Namespace, "joiner": Joiner,
                         **callables, **{k: freeze(v) for k, v in data.items()}}
-        self.filters = {name: bounded_filter(FILTERS[name], check) for name, check in _FILTERS.items()}
+        self.filters = {name: bounded_filter(FILTERS[name], check, of_text=name != "attr")
+                        for name, check in _FILTERS.items()}
         self.filters.update({name: fn for fn, name in _INSTRUMENTS.items()})
         self.policies["json.dumps_kwargs"] = {"sort_keys": True, "default": _plain_json}
         self._callables = (safe_range, dict, Namespace, Joiner, *callables.values())
@@ -533,21 +536,25 @@ class Sandbox(ImmutableSandboxedEnvironment):
         try:
             value = getattr(obj, attribute)
         except AttributeError:
-            try:
-                return obj[attribute]
-            except (TypeError, LookupError):
-                return self.undefined(obj=obj, name=attribute)
+            return self._item(obj, attribute)
         if self.is_safe_attribute(obj, attribute, value):
             return value
         return self.unsafe_undefined(obj, attribute)
 
     def getitem(self, obj: Any, argument: Any) -> Any:
-        try:
-            return obj[argument]
-        except (TypeError, LookupError):
-            if isinstance(argument, str):
-                return self.getattr(obj, argument)
-        return self.undefined(obj=obj, name=argument)
+        item = self._item(obj, argument)
+        if isinstance(item, jinja2.Undefined) and isinstance(argument, str) and not isinstance(obj, type):
+            return self.getattr(obj, argument)
+        return item
+
+    def _item(self, obj: Any, key: Any) -> Any:
+        """`obj[key]`, or undefined; never a class's `__class_getitem__` (`dict['x']` is a type)."""
+        if not isinstance(obj, type):
+            try:
+                return obj[key]
+            except (TypeError, LookupError):
+                pass
+        return self.undefined(obj=obj, name=key)
 
     def call_binop(self, context, operator: str, left: Any, right: Any) -> Any:
         budget = active()

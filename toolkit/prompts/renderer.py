@@ -121,7 +121,7 @@ class Renderer:
             name, lambda: env.parse(env.loader.get_source(env, name)[0], name, str(self.templates / name))))
         self._system, self._user, self._response = (self._load(n, lambda: env.get_template(n)) for n in TEMPLATES)
         self.system = self._render(self._system)
-        self._responses = {a: self._render(self._response, action=a) for a in ACTIONS}
+        self._responses = {a: self._render(self._response, action=sandbox.freeze(a)) for a in ACTIONS}
         self._check_responses(parser or default_parser())
         for obs in probes():
             self.user_prompt(obs)

@@ -152,8 +152,8 @@ class Budget:
                 total += v.bit_length() // 3 + 2
             elif isinstance(v, float):
                 total += 24
-            elif isinstance(v, Namespace):
-                attrs = object.__getattribute__(v, "_Namespace__attrs")
+            elif isinstance(v, Namespace):  # its attributes live in a private dict (jinja 3.1)
+                attrs = object.__getattribute__(v, "__dict__").get("_Namespace__attrs", {})
                 total += 2 + 4 * len(attrs)
                 if total <= limit:
                     stack.extend(attrs.values())

@@ -174,6 +174,10 @@ class Budget:
     def bounded(self, value: Any) -> Any:
         """`value`, refused when it is too large to keep (see `MAX_VALUE`, `MAX_INT_BITS`)."""
         kind = type(value)
+        if kind is str:
+            if len(value) > MAX_VALUE:
+                raise RenderLimitError(f"value too large (over {MAX_VALUE:,} characters)")
+            return value
         if kind is float or kind is bool or value is None:
             return value
         if isinstance(value, int):
@@ -389,23 +393,27 @@ def _materialised(budget: Budget, value: Any) -> Any:
     return tuple(out)
 
 
+_LEAD = {None: lambda context: (), jinja2.utils._PassArg.context: lambda context: (context,),
+         jinja2.utils._PassArg.eval_context: lambda context: (context.eval_ctx,),
+         jinja2.utils._PassArg.environment: lambda context: (context.environment,)}
+
+
 def bounded_filter(fn: Callable, precheck: Callable | None = None, of_text: bool = True) -> Callable:
     """`fn` as a filter whose value, arguments and result are bounded (and whose value is no
     function when it may become text, `of_text`). It takes the context (so Jinja never folds
     it at compile time, outside any budget) and passes on what `fn` asks for."""
-    wants = jinja2.utils._PassArg.from_obj(fn)
+    lead = _LEAD[jinja2.utils._PassArg.from_obj(fn)]
 
     @pass_context
     def bounded(context, value, *args, **kwargs):
         budget = active()
         budget.charge(1)
-        value = _materialised(budget, _printable(value) if of_text else value)
+        if type(value) is not str:
+            value = _materialised(budget, _printable(value) if of_text else value)
         if precheck is not None:
             precheck(value, *args, **kwargs)
-        lead = {None: (), jinja2.utils._PassArg.context: (context,),
-                jinja2.utils._PassArg.eval_context: (context.eval_ctx,),
-                jinja2.utils._PassArg.environment: (context.environment,)}[wants]
-        return budget.bounded(_materialised(budget, fn(*lead, value, *args, **kwargs)))
+        result = fn(*lead(context), value, *args, **kwargs)
+        return budget.bounded(result if type(result) is str else _materialised(budget, result))
 
     bounded.__name__ = getattr(fn, "__name__", "filter")
     return bounded
@@ -517,7 +525,7 @@ class Sandbox(ImmutableSandboxedEnvironment):
     def _finalize(context, value: Any) -> str:
         """Every printed value: bounded, its length charged."""
         budget = active()
-        text = str(budget.bounded(_printable(value)))
+        text = budget.bounded(value) if type(value) is str else str(budget.bounded(_printable(value)))
         budget.charge(len(text))
         return text
 
@@ -531,7 +539,7 @@ class Sandbox(ImmutableSandboxedEnvironment):
     def getattr(self, obj: Any, attribute: str) -> Any:
         """A field of plain data first (`ownship.speed_mps`, even for a field named like a
         mapping method), then a safe attribute, else undefined."""
-        if isinstance(obj, types.MappingProxyType) and attribute in obj:
+        if type(obj) is types.MappingProxyType and attribute in obj:
             return obj[attribute]
         try:
             value = getattr(obj, attribute)

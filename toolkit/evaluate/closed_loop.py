@@ -187,8 +187,7 @@ def _chosen_policy(plan: ModelPlan, interval: float):
         from toolkit.rewards import load_parser
 
         setup = prompt_setup(json.loads(plan.manifest) if plan.manifest else None)
-        parser = load_parser(plan.rewards)
-        policy = LLMPolicy.load(plan.base, plan.adapter, renderer=setup.renderer(parser), parser=parser,
+        policy = LLMPolicy.load(plan.base, plan.adapter, renderer=setup.renderer(), parser=load_parser(plan.rewards),
                                 decoder=plan.decoder, name=plan.label, dtype=plan.dtype, batch_size=plan.batch_size,
                                 decision_interval_s=setup.rule_parameters.get("decision_interval_s"))
     _CACHE[key] = policy
@@ -369,7 +368,8 @@ def check_inputs(models: list[ModelRef], scenarios: dict[str, Path], overrides: 
         if m.kind != "llm":
             continue
         setup = prompt_setup(m.manifest or fallback_manifest, m.manifest_from or "the --dataset manifest")
-        setup.renderer(load_parser(m.rewards))
+        setup.renderer()
+        load_parser(m.rewards)
         want = setup.rule_parameters.get("decision_interval_s")
         for name, scen in loaded.items():
             if want is not None and abs(float(want) - scen.sim.decision_interval_s) > 1e-9:

@@ -259,12 +259,10 @@ class PromptSetup:
     seed: int
     source: str
 
-    def renderer(self, parser=None):
-        """The renderer; its responses are checked against the model's reward `parser` when given."""
+    def renderer(self):
         from toolkit.prompts import load_renderer
         return load_renderer(descriptors=self.descriptors, templates=self.templates,
-                             parameters=self.rule_parameters, overrides=self.descriptor_overrides or None,
-                             parser=parser)
+                             parameters=self.rule_parameters, overrides=self.descriptor_overrides or None)
 
     def template_hashes(self) -> dict[str, str]:
         return self.renderer().hashes()

@@ -118,8 +118,7 @@ def _llm(ref: ModelRef, ds, data_setup, decoder: str, batch_size: int, dtype: st
     from toolkit.rewards import load_parser
 
     setup = prompt_setup(ref.manifest, ref.manifest_from or "") if ref.manifest else data_setup
-    parser = load_parser(ref.rewards)
-    policy = LLMPolicy.load(ref.base, ref.adapter, renderer=setup.renderer(parser), parser=parser,
+    policy = LLMPolicy.load(ref.base, ref.adapter, renderer=setup.renderer(), parser=load_parser(ref.rewards),
                             decoder=decoder, name=ref.label, batch_size=batch_size, dtype=dtype)
     prompts = list(ds["prompt"])
     predicted: list[str | None] = []

@@ -4,8 +4,9 @@ resource is bounded, and every refusal is one line naming the template (and the 
 The corpus (tests/hostile/templates/*.j2) holds one attack per file; its first line says
 which shipped template it replaces and what the error must say:
 `{#- as: user.j2 | expect: integer too large | line: 2 -#}` (`expect` alternatives are
-separated by `|`, `link: NAME=TARGET` makes a symlink, `file:` names the template the
-error must name when it is not the replaced one). Files without `as:` are helpers that every
+separated by `|`, `link: NAME=TARGET` makes a symlink, `pad: N` pads the file with a comment
+to N bytes, `bytes: HEX` appends raw bytes, `file:` names the template the error must name
+when it is not the replaced one). Files without `as:` are helpers that every
 case's folder holds as well. All cases load in one subprocess limited to 2 GiB of address
 space, each timed.
 """
@@ -74,7 +75,10 @@ def folder_for(case: str, base: Path) -> tuple[Path, Path]:
     for helper in HELPERS:
         shutil.copy(helper, folder / helper.name)
     meta = header(CORPUS / case)
-    (folder / meta["as"]).write_text((CORPUS / case).read_text().replace("MARKER", str(marker)))
+    text = (CORPUS / case).read_text().replace("MARKER", str(marker))
+    if "pad" in meta:
+        text += "{#" + "x" * (int(meta["pad"]) - len(text) - 4) + "#}"
+    (folder / meta["as"]).write_bytes(text.encode() + bytes.fromhex(meta.get("bytes", "")))
     if "link" in meta:
         name, target = meta["link"].split("=")
         (folder / name).unlink(missing_ok=True)
@@ -228,6 +232,16 @@ def test_frozen_data_cannot_change_and_holds_only_plain_values():
         data["ownship"]["speed_mps"] = 0.0
     with pytest.raises(TypeError, match="templates receive plain data"):
         sandbox.freeze({"f": open})
+
+
+def test_all_the_templates_together_are_bounded(tmp_path, parameters):
+    shutil.copytree(TEMPLATES, tmp_path / "t")
+    filler = "{#" + "x" * 60_000 + "#}"
+    (tmp_path / "t" / "user.j2").write_text("{% include 'part0.j2' %}")
+    for k in range(5):
+        (tmp_path / "t" / f"part{k}.j2").write_text(f"{{% include 'part{k + 1}.j2' ignore missing %}}{filler}")
+    with pytest.raises(SpecError, match=r"t/part4\.j2: the templates reachable from .* are over 262,144 bytes together"):
+        load_renderer(DESCRIPTORS, tmp_path / "t", parameters)
 
 
 def test_hashes_skip_a_symlink_out_of_the_folder(tmp_path, parameters):

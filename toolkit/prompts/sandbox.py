@@ -10,7 +10,8 @@ rendering one must not run code, read files or exhaust the machine. Four walls:
   only callables are `describe`, macros, `range`, `dict`, `namespace`, `joiner` and
   `loop.cycle`/`loop.changed`.
 * **Containment.** `ContainedLoader` serves only regular files whose real path (symlinks
-  followed) lies inside the templates folder, at most `MAX_TEMPLATE_BYTES` each; `../x`,
+  followed) lies inside the templates folder, at most `MAX_TEMPLATE_BYTES` each and
+  `MAX_TEMPLATES_BYTES` together; `../x`,
   absolute names and symlinks out of the folder are refused with the file named.
   `check_includes` reads every `include`/`import`/`extends` before anything renders: names
   must be literal strings and the graph acyclic, so no template includes itself.
@@ -59,7 +60,8 @@ MAX_VALUE = 65_536           # characters of text in any value a template makes
 MAX_INT_BITS = 4_096         # bits of any integer a template makes
 MAX_WORK = 1_000_000         # steps per render (see the module docstring)
 MAX_DEPTH = 32               # nested macro / block / recursive-loop calls
-MAX_TEMPLATE_BYTES = 262_144  # bytes of one template file
+MAX_TEMPLATE_BYTES = 65_536  # bytes of one template file (Jinja compiles ~50 KB/s on a busy core)
+MAX_TEMPLATES_BYTES = 262_144  # bytes of all the templates one renderer loads
 MAX_ROUND_DIGITS = 1_000     # |precision| of the round filter (round(5, -10**9) would hang)
 DEADLINE_S = 5.0             # wall-clock seconds per render (backstop)
 
@@ -596,10 +598,16 @@ def check_includes(env: Sandbox, names: tuple[str, ...], parse: Callable[[str], 
     the folder, no cycle. `parse(name)` parses one (its errors name the file)."""
     loader: ContainedLoader = env.loader
     done: set[str] = set()
+    total = 0
 
     def visit(name: str, path: tuple[str, ...]) -> None:
+        nonlocal total
         if name in done:
             return
+        total += loader.path(name).stat().st_size
+        if total > MAX_TEMPLATES_BYTES:
+            raise SpecError(f"the templates reachable from {', '.join(names)} are over {MAX_TEMPLATES_BYTES:,} "
+                            f"bytes together", loader.folder / name)
         for ref in parse(name).find_all(_REFERENCES):
             where = loader.folder / name
             target = ref.template

@@ -9,7 +9,8 @@ action's response so they surface before any simulation starts.
 
 The target determines the label: loading refuses a response.j2 under which two actions give the
 same text, or an action's text that the reward parser does not read back as that action (by
-default the parser of the reward spec's default pattern; evaluation passes its own).
+default the parser of the reward spec's default pattern; a caller that knows the model's
+reward spec passes its parser).
 
 Whitespace: `trim_blocks` and `lstrip_blocks` let `{% ... %}` tags sit on their own lines
 without leaving blank ones, and `keep_trailing_newline=False` drops the newline that ends each
@@ -115,7 +116,7 @@ class Renderer:
             return self.describe(name, value)
 
         self.environment = env = sandbox.Sandbox(self.templates, {"describe": describe},
-                                          {"parameters": dict(parameters), "actions": ACTIONS})
+                                                 {"parameters": dict(parameters), "actions": ACTIONS})
         env.filters["describe"] = sandbox.bounded_filter(lambda value, name: self.describe(name, value))
         sandbox.check_includes(env, TEMPLATES, lambda name: self._load(
             name, lambda: env.parse(env.loader.get_source(env, name)[0], name, str(self.templates / name))))

@@ -245,6 +245,7 @@ def _concat(context, *values: Any) -> str:
 
 @pass_context
 def _literal(context, value: Any) -> Any:
+    """A list, tuple or dict literal: `[ns.l, ns.l]` in a loop doubles its text each time."""
     return active().bounded(value)
 
 
@@ -296,17 +297,17 @@ class _Instrument(NodeTransformer):
 
     visit_Macro = visit_CallBlock = visit_Block = _body_charged
 
-    def visit_Concat(self, node: nodes.Concat) -> nodes.Call:
+    def visit_Concat(self, node: nodes.Concat) -> nodes.Filter:
         node = self.generic_visit(node)
         return _call(_concat, list(node.nodes), node.lineno)
 
-    def _literal(self, node):
+    def _bounded_literal(self, node):
         node = self.generic_visit(node)
-        if isinstance(node, nodes.Tuple) and node.ctx != "load":
+        if isinstance(node, nodes.Tuple) and node.ctx != "load":  # an assignment or loop target
             return node
         return _call(_literal, [node], node.lineno)
 
-    visit_List = visit_Tuple = visit_Dict = _literal
+    visit_List = visit_Tuple = visit_Dict = _bounded_literal
 
 
 # -- filters ----------------------------------------------------------------------------

@@ -20,13 +20,13 @@ def observations_file(tmp_path, spec):
 def test_check_ok_and_finding_exit_codes(tmp_path, default_spec):
     r = runner.invoke(app, ["rules", "check", str(default_spec)])
     assert r.exit_code == 0, r.output
-    assert "ok: complete" in r.output and "11 rules" in r.output
+    assert "ok: proved complete" in r.output and "11 rules" in r.output
     bad = tmp_path / "gap.yaml"
     bad.write_text(default_spec.read_text().replace("when: not near and threat and not threat_ahead",
                                                     "when: not near and threat and not threat_ahead and false"))
-    r = runner.invoke(app, ["rules", "check", str(bad), "--samples", "5000"])
+    r = runner.invoke(app, ["rules", "check", str(bad), "--timeout", "30"])
     assert r.exit_code == 1
-    assert "gap: no rule fires" in r.output and "counterexample: {" in r.output
+    assert "gap: no rule holds" in r.output and "counterexample: " in r.output
 
 
 def test_test_runs_examples(default_spec):
@@ -84,7 +84,7 @@ def test_explain_and_schema(tmp_path, default_spec):
 
 
 def test_table_formats(default_spec):
-    md = runner.invoke(app, ["rules", "table", str(default_spec), "--samples", "2000"]).output
+    md = runner.invoke(app, ["rules", "table", str(default_spec)]).output
     assert "| P1 |" in md and "- P1: `ownship.dist_to_next_wpt_m <= safe_distance_m`" in md
-    csv = runner.invoke(app, ["rules", "table", str(default_spec), "--format", "csv", "--samples", "2000"]).output
+    csv = runner.invoke(app, ["rules", "table", str(default_spec), "--format", "csv"]).output
     assert csv.splitlines()[0].endswith("rule,selected,override,action")

@@ -1,7 +1,8 @@
 """Every feasible cell of the shipped spec's predicate space, against an independent reference.
 
-The analysis enumerates the cells and gives a witness observation for each; here a
-hand-written Appendix A policy (written from the paper, not from the YAML) must agree
+The analysis enumerates the cells with z3 (each a satisfiable assignment of the atomic
+predicates, proven to cover the observation domain) and gives a witness observation for each;
+here a hand-written Appendix A policy (written from the paper, not from the YAML) must agree
 with both engines on every witness, and the committed golden table must not drift.
 """
 
@@ -13,7 +14,7 @@ import pytest
 import yaml
 
 from toolkit.rules import load_engine
-from toolkit.rules.analysis import analyse, candidates, table_rows
+from toolkit.rules.analysis import check, table, table_rows
 from toolkit.rules.codegen import coin_value
 from toolkit.spec.observation import Observation
 
@@ -61,15 +62,16 @@ def with_limit(obs: Observation, action: str) -> str:
 @pytest.fixture(scope="module")
 def shipped(default_spec_path=Path(__file__).resolve().parents[2] / "rulespecs" / "deconfliction.yaml"):
     engine = load_engine(default_spec_path)
-    return engine, analyse(engine), default_spec_path
+    return engine, table(engine), default_spec_path
 
 
 def test_spec_is_complete_and_every_rule_reachable(shipped):
     engine, result, _ = shipped
-    assert result.findings == []
+    assert check(engine).findings == []
+    assert result.proved
     assert {c.rule_id for c in result.cells} == set(engine.rule_ids)
     assert {c.override_id for c in result.cells} == {None, "speed_limit"}
-    assert len(result.cells) > 500
+    assert len({c.truth for c in result.cells}) == len(result.cells) == 880
 
 
 def test_every_cell_fires_the_expected_rule_in_both_engines(shipped):
@@ -99,20 +101,19 @@ def test_override_holds_at_the_speed_limits(shipped):
             (o["speed_mps"] - step < o["min_speed_mps"])
 
 
-def test_cells_do_not_depend_on_the_random_draws(shipped):
-    """The closure under single-field moves makes the table the same from any seed, with
-    or without random combinations (random draws alone found 875-883 of the 896 cells)."""
+def test_cells_with_an_absent_intruder_leave_its_predicates_missing(shipped):
+    """No intruder: `intruders[0].distance_m <= ...` and the coin are missing (neither true nor
+    false), so no cell splits on them (the sampling closure had 16 such cells, 896 in all)."""
     engine, result, _ = shipped
-    cells = {(c.truth, c.rule_id, c.override_id) for c in result.cells}
-    for samples, seed in [(0, 0), (5_000, 7)]:
-        other = analyse(engine, samples=samples, seed=seed)
-        assert {(c.truth, c.rule_id, c.override_id) for c in other.cells} == cells
-    assert len(cells) == 896
+    k = [a.text for a in result.atoms].index("coin(ownship.id, intruders[0].id)")
+    alone = [c for c in result.cells if not c.witness["intruders"]]
+    assert alone and all(c.truth[k] is None for c in alone)
+    assert all(c.truth[k] is not None for c in result.cells if c.witness["intruders"])
 
 
 def test_golden_decision_table(shipped):
     engine, result, _ = shipped
-    header, rows = table_rows(engine, result)
+    header, rows = table_rows(result)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
@@ -142,8 +143,8 @@ def test_second_spec_unique_with_ttc(tmp_path):
     p = tmp_path / "ttc.yaml"
     p.write_text(SECOND)
     native, durable = load_engine(p), load_engine(p, engine="durable")
-    result = analyse(native, samples=20_000)
-    assert result.findings == []
+    result = table(native)
+    assert check(native).findings == [] and result.proved
     assert {c.rule_id for c in result.cells} == {"brake", "speed_up", "keep"}
     for cell in result.cells:
         obs = Observation.model_validate(cell.witness)
@@ -151,14 +152,11 @@ def test_second_spec_unique_with_ttc(tmp_path):
         expect = "decelerate" if any(t < 20 for t in ttcs) else \
             "accelerate" if obs.ownship.speed_mps + 2 < obs.ownship.desired_speed_mps else "hold"
         assert native.decide(obs).action == expect == durable.decide(obs).action == cell.action
-    # a null time to collision (never meet) is swept too, and counts as not closing
-    ttc = candidates(native)[1]["time_to_collision_s"]
-    assert any(t != t for t in ttc) and 20.0 in ttc
-    never = Observation.model_validate({**result.cells[0].witness, "intruders": [
-        {**result.cells[0].witness["intruders"][0], "time_to_collision_s": None}]}) \
-        if result.cells[0].witness["intruders"] else None
-    if never is not None:
-        assert native.decide(never).rule_id != "brake" and durable.decide(never) == native.decide(never)
+    # a null time to collision (never meet) counts as not closing
+    brake = next(c.witness for c in result.cells if c.rule_id == "brake")
+    never = Observation.model_validate({**brake, "intruders": [{**i, "time_to_collision_s": None}
+                                                                for i in brake["intruders"]]})
+    assert native.decide(never).rule_id != "brake" and durable.decide(never) == native.decide(never)
 
 
 def test_gap_is_reported_with_a_counterexample(tmp_path):
@@ -166,7 +164,7 @@ def test_gap_is_reported_with_a_counterexample(tmp_path):
     spec["rules"] = spec["rules"][:2]
     p = tmp_path / "gap.yaml"
     p.write_text(yaml.safe_dump(spec))
-    gaps = [f for f in analyse(load_engine(p), samples=5_000).findings if f.kind == "gap"]
+    gaps = [f for f in check(load_engine(p)).findings if f.kind == "gap"]
     assert gaps
     o = Observation.model_validate(gaps[0].witness).ownship
     assert o.speed_mps + 2 >= o.desired_speed_mps
@@ -178,24 +176,5 @@ def test_masked_rule_is_reported(tmp_path):
     spec["rules"].insert(1, {"id": "never", "when": "closing_soon and ownship.speed_mps >= 0", "then": "hold"})
     p = tmp_path / "masked.yaml"
     p.write_text(yaml.safe_dump(spec))
-    masked = [f for f in analyse(load_engine(p), samples=5_000).findings if f.kind == "masked"]
+    masked = [f for f in check(load_engine(p)).findings if f.kind == "masked"]
     assert [f.message for f in masked] == ["rule 'never' never decides: masked by ['brake'] under FIRST"]
-
-
-def test_two_moves_reach_rows_one_move_cannot(shipped):
-    """`--moves 2` tries every pair of single-field changes of a witness (one move changes
-    one field; two reach every pair), streamed in batches."""
-    from toolkit.rules.analysis import _neighbours, candidates
-    from toolkit.rules.codegen import batch_inputs
-
-    engine, result, _ = shipped
-    own, intr, base = candidates(engine)
-    start = batch_inputs([result.cells[0].witness])
-    speed, desired = start[0]["speed_mps"][0], start[0]["desired_speed_mps"][0]
-
-    def both_changed(moves):
-        return sum(int(((b[0]["speed_mps"] != speed) & (b[0]["desired_speed_mps"] != desired)).sum())
-                   for b in _neighbours(start, moves, own, intr, base["intruders"][0]))
-
-    assert both_changed(1) == 0
-    assert both_changed(2) == (len(own["speed_mps"]) - 1) * (len(own["desired_speed_mps"]) - 1) * 2

@@ -111,8 +111,8 @@ def test_overlap_under_unique_is_found(tmp_path):
     spec = yaml.safe_load(DEFAULT)
     spec["hit_policy"] = "UNIQUE"
     p = write(tmp_path, yaml.safe_dump(spec, sort_keys=False))
-    from toolkit.rules.analysis import analyse
-    findings = analyse(load_engine(p), samples=20_000).findings
+    from toolkit.rules.analysis import check
+    findings = check(load_engine(p)).findings
     overlaps = [f for f in findings if f.kind == "overlap"]
     assert overlaps and all(f.witness for f in overlaps)
     engine = load_engine(p)

@@ -14,11 +14,11 @@ import typer
 from toolkit.cli import app
 from toolkit.cli.common import Set, friendly, output
 from toolkit.rules import load_engine
-from toolkit.rules.analysis import SAMPLES, analyse, table_rows
+from toolkit.rules.analysis import MAX_CELLS, TIMEOUT_S, EncodingMismatch, NotProved, table_rows
+from toolkit.rules.analysis import check as check_spec, table as decision_table
 from toolkit.spec.observation import Observation, json_schema
 from toolkit.spec.source import SpecError, parse_overrides
 
-SHOW = 3  # counterexamples printed per kind of finding
 rules_app = typer.Typer(no_args_is_help=True, help="Validate, analyse, test and run rule specs.")
 app.add_typer(rules_app, name="rules")
 
@@ -53,43 +53,59 @@ def read_observations(path: Path) -> list[Observation]:
     return out
 
 
-Moves = typer.Option(1, min=1, max=2, help="single-field changes the cell closure tries from each cell's "
-                     "witness: 1 (seconds) or 2 (a deeper check: ~1 minute for the shipped spec)")
+Timeout = typer.Option(TIMEOUT_S, "--timeout", min=0.001, max=86_400,
+                       help="seconds for the whole analysis; a question the solver cannot settle in its "
+                            "share is reported unknown (exit 3)")
+NOT_PROVED, INTERNAL = 3, 70
+
+
+def _internal(exc: EncodingMismatch):
+    typer.echo(f"internal error: the z3 encoding and the native engine disagree: {exc}", err=True)
+    raise typer.Exit(INTERNAL)
 
 
 @rules_app.command()
 @friendly
-def check(spec: Path, set_: Optional[list[str]] = Set, samples: int = typer.Option(SAMPLES, help="random witnesses"),
-          seed: int = 0, moves: int = Moves):
-    """Schema and static analysis: gaps, overlaps under UNIQUE, rules masked under FIRST."""
+def check(spec: Path, set_: Optional[list[str]] = Set, seed: int = 0, timeout: float = Timeout):
+    """Prove the spec complete and consistent (z3): gaps, overlaps under UNIQUE, rules that never
+    decide, overrides that never fire, unreachable actions. Exit 0 proved, 1 findings, 3 not proved."""
     engine = _engine(spec, set_, seed)
-    result = analyse(engine, samples, moves=moves)
+    try:
+        report = check_spec(engine, timeout)
+    except EncodingMismatch as exc:
+        _internal(exc)
     typer.echo(f"{spec}: {len(engine.rule_ids)} rules, {len(engine.compiled.overrides)} overrides, "
-               f"{len(result.atoms)} atomic predicates, {len(result.cells)} feasible cells "
-               f"({result.witnesses_tried} witnesses), hit policy {engine.spec.hit_policy}")
-    shown: dict[str, int] = {}
-    for f in result.findings:
-        shown[f.kind] = shown.get(f.kind, 0) + 1
-        if shown[f.kind] <= SHOW:
-            typer.echo(f"{f.kind}: {f.message}")
-            if f.witness is not None:
-                typer.echo(f"  counterexample: {json.dumps(f.witness)}")
-    for kind, n in shown.items():
-        if n > SHOW:
-            typer.echo(f"... {n - SHOW} more {kind} findings (cells) not shown; `toolkit rules table` lists them all")
-    if result.findings:
-        raise typer.Exit(1)
-    typer.echo("ok: complete, no gaps, no overlaps, every rule and override reachable")
+               f"{len(report.atoms)} atomic predicates, hit policy {engine.spec.hit_policy}; "
+               f"{report.queries} solver queries in {report.seconds:.2f} s")
+    for f in report.findings:
+        typer.echo(f"{f.kind}: {f.message}")
+        if f.witness is not None:
+            typer.echo(f"  counterexample: {', '.join(f.changes)}")
+            typer.echo(f"  holds: {'; '.join(f.predicates) or '(no atomic predicate)'}")
+    if report.exit_code == NOT_PROVED:
+        typer.echo(f"not proved: {len(report.unknown)} question(s) the solver could not settle in {timeout:g} s")
+    elif report.exit_code == 0:
+        typer.echo("ok: proved complete, no gaps, no overlaps, every rule, override and action reachable")
+    if report.exit_code:
+        raise typer.Exit(report.exit_code)
 
 
 @rules_app.command()
 @friendly
 def table(spec: Path, set_: Optional[list[str]] = Set, format: TableFormat = TableFormat.markdown,
-          output_: Optional[str] = typer.Option(None, "--output", "-o"), samples: int = SAMPLES, seed: int = 0,
-          moves: int = Moves):
-    """The complete decision table over every feasible combination of atomic predicates."""
+          output_: Optional[str] = typer.Option(None, "--output", "-o"), seed: int = 0, timeout: float = Timeout,
+          max_cells: int = typer.Option(MAX_CELLS, min=1, max=1_000_000, help="refuse bigger tables")):
+    """The complete decision table, proven: every satisfiable combination of the atomic predicates
+    (true, false or - missing) with the rule, the override and the action. Exit 3 if not proved."""
     engine = _engine(spec, set_, seed)
-    header, rows = table_rows(engine, analyse(engine, samples, moves=moves))
+    try:
+        result = decision_table(engine, timeout, max_cells)
+    except EncodingMismatch as exc:
+        _internal(exc)
+    except NotProved as exc:
+        typer.echo(f"not proved: the table is incomplete ({exc}); nothing written", err=True)
+        raise typer.Exit(NOT_PROVED) from None
+    header, rows = table_rows(result)
     if format is TableFormat.csv:
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")

@@ -21,7 +21,7 @@ from toolkit.dataset.episodes import (EpisodeTask, default_workers, episode_seed
 from toolkit.files import sha256_file, write_json
 from toolkit.prompts import load_renderer
 from toolkit.rules import load_engine
-from toolkit.rules.analysis import analyse
+from toolkit.rules.analysis import check
 from toolkit.spec.dataset import LoadedDatasetSpec, load_dataset_spec
 from toolkit.spec.source import SpecError
 
@@ -53,7 +53,7 @@ class Plan:
         self.scenario = load_scenario(self.loaded.scenario, self.scenario_overrides or None)
         self.rule_parameters = {**s.rule_parameters, "decision_interval_s": self.scenario.sim.decision_interval_s}
         self.engine = load_engine(self.loaded.rules, self.rule_parameters, seed=s.seed)
-        findings = analyse(self.engine, samples=20_000).findings
+        findings = check(self.engine).findings  # a question left unknown refuses the build too
         if findings:
             f = findings[0]
             raise SpecError(f"fails `toolkit rules check` ({len(findings)} findings; first: {f.kind}: {f.message})",

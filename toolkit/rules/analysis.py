@@ -34,7 +34,7 @@ from toolkit.spec.expr import BOOL, Expr
 from toolkit.spec.observation import Observation
 
 TIMEOUT_S = 60.0
-MAX_CELLS = 20_000  # `rules table` refuses to enumerate a bigger table (say, 20 independent comparisons)
+MAX_CELLS = 5_000  # `rules table` refuses to enumerate a bigger table (say, 20 independent comparisons)
 SHOW = 3            # distinct gap witnesses asked for
 
 

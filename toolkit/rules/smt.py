@@ -428,10 +428,6 @@ def _order(item) -> tuple:
     return (slot is not None, slot or 0, name)
 
 
-class OutOfTime(Exception):
-    """The budget ran out while a witness was being made."""
-
-
 class Witnesses:
     """Concrete observations from models: as close to the default observation as the query
     allows (each read field pinned to its default, then to a round value, where the query
@@ -443,15 +439,21 @@ class Witnesses:
     def __init__(self, problem: Problem, base: dict, seed: int, coin_value: Callable[[int, str, str], bool]):
         self.problem, self.base, self.seed, self.coin_value = problem, base, seed, coin_value
         self.model: z3.ModelRef | None = None
-        slots = {v.get_id(): k[0] for k, v in problem.domain.vars.items()}
-        # per coin application: the slots its arguments read (None: the ownship; a constant: none)
-        self.coins = [(a, b, problem.coin(a, b), {slots[t.get_id()] for t in (a, b) if t.get_id() in slots})
+        keys = {v.get_id(): k for k, v in problem.domain.vars.items()}
+        # per coin application: its arguments' fields (slot, name), None for a constant
+        self.coins = [(a, b, problem.coin(a, b), [keys.get(t.get_id()) for t in (a, b)])
                       for a, b in sorted(problem.coin_pairs, key=lambda ab: (ab[0].get_id(), ab[1].get_id()))]
+        self.texts = {code: text for text, code in problem.domain.codes.items()}
 
     def build(self, query: list[z3.BoolRef], model: z3.ModelRef, minimise: bool = True) -> dict[str, Any]:
         """The witness of a model of `query`; the model it was read from is `self.model`."""
         self.model = self._minimise(query, model) if minimise else model
         return self.observation(self.model)
+
+    @staticmethod
+    def _present(fields, n: int) -> bool:
+        """Whether every argument of a coin is a constant, an ownship field or a present slot's."""
+        return all(key is None or key[0] is None or key[0] < n for key in fields)
 
     def observation(self, model: z3.ModelRef) -> dict[str, Any]:
         d = self.problem.domain
@@ -478,7 +480,7 @@ class Witnesses:
         used = set(d.codes)
         n = ev(d.count).as_long()
         required = {(ev(a).as_long(), ev(b).as_long()): z3.is_true(ev(c))
-                    for a, b, c, slots in self.coins if all(k is None or k < n for k in slots)}
+                    for a, b, c, fields in self.coins if self._present(fields, n)}
         for (slot, name), v in live:
             if z3.is_real(v) or z3.is_bool(v):
                 continue
@@ -500,8 +502,7 @@ class Witnesses:
 
     def _minimise(self, query, model):
         p, d = self.problem, self.problem.domain
-        n = model.eval(d.count, model_completion=True).as_long()
-        pins: list[z3.BoolRef] = [d.count == n]
+        pins: list[z3.BoolRef] = []
 
         def attempt(extra: list[z3.BoolRef]) -> bool:
             nonlocal model
@@ -514,6 +515,8 @@ class Witnesses:
                 return True
             return False
 
+        n = next((k for k in range(MAX_INTRUDERS + 1) if attempt([d.count == k])),  # fewest intruders first
+                 model.eval(d.count, model_completion=True).as_long())
         live = [(k, v) for k, v in sorted(d.vars.items(), key=_order) if k[0] is None or k[0] < n]
         for (slot, name), flag in sorted(d.nulls.items()):
             if slot < n:
@@ -527,6 +530,11 @@ class Witnesses:
                     attempt([v == d.string(str(default))])
                 continue
             attempt([v == (z3.BoolVal(default) if z3.is_bool(v) else real(default))])
+        for a, b, c, fields in self.coins:  # the coin the default ids draw, where the query allows
+            if self._present(fields, n):
+                a_text, b_text = (self.texts[t.as_long()] if key is None else str(_default_of(self.base, *key))
+                                  for t, key in zip((a, b), fields))
+                attempt([c == z3.BoolVal(self.coin_value(self.seed, a_text, b_text))])
         for (slot, name), v in live:
             if z3.is_real(v):
                 x = py_number(model.eval(v, model_completion=True))

@@ -20,6 +20,7 @@ observation domain.
 from __future__ import annotations
 
 import ast
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -36,6 +37,7 @@ from toolkit.spec.observation import Observation
 TIMEOUT_S = 60.0
 MAX_CELLS = 5_000  # `rules table` refuses to enumerate a bigger table (say, 20 independent comparisons)
 SHOW = 3            # distinct gap witnesses asked for
+ULPS = 8            # how far (units in the last place) a boundary witness may be nudged for the engine's doubles
 
 
 @dataclass
@@ -177,8 +179,35 @@ class Analyzer:
         """A witness of a model of `query`, checked by the engine, and what the model says of it."""
         obs = self.witnesses.build(query, model, minimise)
         reading = self.read(self.witnesses.model)
-        self.verify(obs, reading)
+        try:
+            self.verify(obs, reading)
+        except EncodingMismatch as exc:
+            obs = self._nudge(obs, reading) or _raise(exc)
         return obs, reading
+
+    def _nudge(self, obs: dict, reading: Reading) -> dict | None:
+        """The solver reasons in exact reals, the engine in doubles: on a boundary (`a + b * 5 ==
+        c`) the double nearest the model's value can round to the other side. Nudge one number of
+        the witness at a time by up to ULPS units in the last place until the engine decides it
+        as the model does; None when no nudge does."""
+        places = [("ownship", None)] + [("intruders", k) for k in range(len(obs["intruders"]))]
+        for part, k in places:
+            fields = obs[part] if k is None else obs[part][k]
+            for name, x in fields.items():
+                if not isinstance(x, float):
+                    continue
+                for direction in (math.inf, -math.inf):
+                    y = x
+                    for _ in range(ULPS):
+                        y = math.nextafter(y, direction)
+                        fields[name] = y
+                        try:
+                            self.verify(obs, reading)
+                            return obs
+                        except EncodingMismatch:
+                            pass
+                fields[name] = x
+        return None
 
     def read(self, model) -> Reading:
         """What the model says: the atoms' states, the rules that hold, the deciding rule and the
@@ -337,6 +366,10 @@ class Analyzer:
         selected = self.actions[rid] if rid else None
         action = self.override_actions[oid] if oid else selected
         return Cell(reading.truth, obs, reading.hits, rid, selected, oid, action)
+
+
+def _raise(exc: Exception):
+    raise exc
 
 
 def changes(base: dict, obs: dict) -> list[str]:

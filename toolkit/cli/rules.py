@@ -120,6 +120,33 @@ def table(spec: Path, set_: Optional[list[str]] = Set, format: TableFormat = Tab
     output(text, output_)
 
 
+class DiffFormat(str, Enum):
+    md = "md"
+    csv = "csv"
+    json = "json"
+
+
+@rules_app.command("diff")
+@friendly
+def diff_command(old: Path, new: Path, format: DiffFormat = DiffFormat.md,
+                 set_: Optional[list[str]] = typer.Option(None, "--set", help="override a parameter of NEW only: "
+                                                          "key=value (diff a spec against itself with a new value)"),
+                 output_: Optional[str] = typer.Option(None, "--output", "-o"), seed: int = 0,
+                 timeout: float = Timeout):
+    """Which observations OLD and NEW decide differently (z3, each with a witness), and the
+    declared changes by name. Exit 0 same, 1 different, 2 error, 3 not proved."""
+    from toolkit.rules.diff import diff, render
+
+    engines = _engine(old, None, seed), _engine(new, set_, seed)
+    try:
+        report = diff(*engines, timeout)
+    except EncodingMismatch as exc:
+        _internal(exc)
+    output(render(report, format.value, str(old), str(new)), output_)
+    if report.exit_code:
+        raise typer.Exit(report.exit_code)
+
+
 @rules_app.command()
 @friendly
 def decide(spec: Path, input: Path = typer.Option(..., "--input", "-i", help="observations, JSON Lines"),

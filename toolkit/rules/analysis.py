@@ -106,6 +106,7 @@ class Reading:
     hits: list[str]
     rule_id: str | None
     override_id: str | None
+    action: str | None  # the final action (None: no rule decides)
 
 
 @dataclass
@@ -140,25 +141,19 @@ class NotProved(Exception):
     """The table could not be completed within its bounds (time-out, cell count)."""
 
 
-class Analyzer:
-    """One spec encoded once, asked many questions under one time budget."""
+class Encoded:
+    """One spec's decision encoded over a (shared) Domain, and how to read a model for it and
+    check that reading against the spec's native engine."""
 
-    def __init__(self, engine: Engine, timeout: float = TIMEOUT_S):
+    def __init__(self, engine: Engine, domain: Domain, coin, pairs: set):
         self.engine, self.compiled = engine, engine.compiled
-        self.budget = Budget(timeout)
-        self.domain = Domain()
-        self.coin = z3.Function("coin", z3.IntSort(), z3.IntSort(), z3.BoolSort())
-        pairs: set = set()
-        self.dec = decision(self.compiled, self.domain, self.coin, pairs)
+        self.dec = decision(self.compiled, domain, coin, pairs)
         self.atoms = atoms_of(self.compiled)
         enc = self.dec.encoder
         self.atom_vals: list[Val] = [enc.encode(a.expr.tree, action=self.dec.selected if a.override else None)
                                      for a in self.atoms]
         # per atom, the terms of its three states: true, false, missing
         self.atom_states = [(v.holds, z3.And(v.known, z3.Not(v.value)), z3.Not(v.known)) for v in self.atom_vals]
-        self.problem = Problem(self.domain, self.coin, pairs, self.budget)
-        self.base = default_observation(self.compiled.spec)
-        self.witnesses = Witnesses(self.problem, self.base, engine.seed, coin_value)
         self.rule_ids = [r.id for r, _ in self.compiled.rules]
         self.over_ids = [r.id for r, _ in self.compiled.overrides]
         self.actions = {r.id: r.then for r, _ in self.compiled.rules}
@@ -168,46 +163,6 @@ class Analyzer:
         one, zero = z3.BitVecVal(1, 1), z3.BitVecVal(0, 1)
         bits = [z3.If(f, one, zero) for f in flags] + [zero]  # the spare bit: Concat needs two
         self.probe = z3.Concat(bits)
-        self.queries = 0
-
-    # -- asking ------------------------------------------------------------------------
-    def ask(self, *query, share: float = 0.25):
-        self.queries += 1
-        return self.problem.check(*query, share=share)
-
-    def witness(self, query: list, model, minimise: bool = True) -> tuple[dict, Reading]:
-        """A witness of a model of `query`, checked by the engine, and what the model says of it."""
-        obs = self.witnesses.build(query, model, minimise)
-        reading = self.read(self.witnesses.model)
-        try:
-            self.verify(obs, reading)
-        except EncodingMismatch as exc:
-            obs = self._nudge(obs, reading) or _raise(exc)
-        return obs, reading
-
-    def _nudge(self, obs: dict, reading: Reading) -> dict | None:
-        """The solver reasons in exact reals, the engine in doubles: on a boundary (`a + b * 5 ==
-        c`) the double nearest the model's value can round to the other side. Nudge one number of
-        the witness at a time by up to ULPS units in the last place until the engine decides it
-        as the model does; None when no nudge does."""
-        places = [("ownship", None)] + [("intruders", k) for k in range(len(obs["intruders"]))]
-        for part, k in places:
-            fields = obs[part] if k is None else obs[part][k]
-            for name, x in fields.items():
-                if not isinstance(x, float):
-                    continue
-                for direction in (math.inf, -math.inf):
-                    y = x
-                    for _ in range(ULPS):
-                        y = math.nextafter(y, direction)
-                        fields[name] = y
-                        try:
-                            self.verify(obs, reading)
-                            return obs
-                        except EncodingMismatch:
-                            pass
-                fields[name] = x
-        return None
 
     def read(self, model) -> Reading:
         """What the model says: the atoms' states, the rules that hold, the deciding rule and the
@@ -218,9 +173,11 @@ class Analyzer:
         known, value, holds, first, fires = (flags[:a], flags[a:2 * a], flags[2 * a:2 * a + r],
                                              flags[2 * a + r:2 * a + 2 * r], flags[2 * a + 2 * r:2 * a + 2 * r + o])
         rid = next((x for x, f in zip(self.rule_ids, first) if f), None)
+        oid = next((x for x, f in zip(self.over_ids, fires) if f), None) if rid else None
+        selected = self.actions[rid] if rid else None
         return Reading(tuple(v if k else None for k, v in zip(known, value)),
-                       [x for x, h in zip(self.rule_ids, holds) if h], rid,
-                       next((x for x, f in zip(self.over_ids, fires) if f), None) if rid else None)
+                       [x for x, h in zip(self.rule_ids, holds) if h], rid, oid,
+                       self.override_actions[oid] if oid else selected)
 
     def verify(self, obs: dict, reading: Reading) -> None:
         """The native engine must decide the witness as the model says."""
@@ -230,19 +187,88 @@ class Analyzer:
             raise EncodingMismatch(f"the solver's witness is not a valid observation ({exc}): {obs}") from None
         got = self.engine.hits(o)
         if got != reading.hits:
-            raise EncodingMismatch(f"rule hits: z3 says {reading.hits}, the engine {got}, on {obs}")
+            raise EncodingMismatch(f"{self.compiled.file}: rule hits: z3 says {reading.hits}, the engine {got}, "
+                                   f"on {obs}")
         if reading.rule_id is not None:
             got_over = self.engine.override(o, self.actions[reading.rule_id])
             if got_over != reading.override_id:
-                raise EncodingMismatch(f"override: z3 says {reading.override_id}, the engine {got_over}, on {obs}")
+                raise EncodingMismatch(f"{self.compiled.file}: override: z3 says {reading.override_id}, "
+                                       f"the engine {got_over}, on {obs}")
 
-    def finding(self, kind: str, message: str, query: list, model) -> Finding:
-        obs, reading = self.witness(query, model)
-        return Finding(kind, message, obs, changes(self.base, obs),
-                       [a.text for a, t in zip(self.atoms, reading.truth) if t is True])
+    def predicates(self, reading: Reading) -> list[str]:
+        return [a.text for a, t in zip(self.atoms, reading.truth) if t is True]
+
+
+class Session:
+    """Specs encoded over one observation domain and one solver, under one time budget."""
+
+    def __init__(self, engines: list[Engine], timeout: float = TIMEOUT_S):
+        self.budget = Budget(timeout)
+        self.domain = Domain()
+        coin = z3.Function("coin", z3.IntSort(), z3.IntSort(), z3.BoolSort())
+        pairs: set = set()
+        self.specs = [Encoded(e, self.domain, coin, pairs) for e in engines]
+        self.problem = Problem(self.domain, coin, pairs, self.budget)
+        self.base = default_observation(engines[0].compiled.spec)
+        self.witnesses = Witnesses(self.problem, self.base, engines[0].seed, coin_value)
+        self.queries = 0
+
+    def ask(self, *query, share: float | None = 0.25):
+        self.queries += 1
+        return self.problem.check(*query, share=share)
+
+    def witness(self, query: list, model, minimise: bool = True) -> tuple[dict, list[Reading]]:
+        """A witness of a model of `query`, checked by every spec's engine, and what the model
+        says of it for each spec."""
+        obs = self.witnesses.build(query, model, minimise)
+        readings = [spec.read(self.witnesses.model) for spec in self.specs]
+        try:
+            self.verify(obs, readings)
+        except EncodingMismatch as exc:
+            obs = self._nudge(obs, readings) or _raise(exc)
+        return obs, readings
+
+    def verify(self, obs: dict, readings: list[Reading]) -> None:
+        for spec, reading in zip(self.specs, readings):
+            spec.verify(obs, reading)
+
+    def _nudge(self, obs: dict, readings: list[Reading]) -> dict | None:
+        """The solver reasons in exact reals, the engine in doubles: on a boundary (`a + b * 5 ==
+        c`) the double nearest the model's value can round to the other side. Nudge one number of
+        the witness at a time by up to ULPS units in the last place until the engines decide it
+        as the model does; None when no nudge does."""
+        for fields in [obs["ownship"], *obs["intruders"]]:
+            for name, x in fields.items():
+                if not isinstance(x, float):
+                    continue
+                for direction in (math.inf, -math.inf):
+                    y = x
+                    for _ in range(ULPS):
+                        y = fields[name] = math.nextafter(y, direction)
+                        try:
+                            self.verify(obs, readings)
+                            return obs
+                        except EncodingMismatch:
+                            pass
+                fields[name] = x
+        return None
 
     def unknown(self, what: str, outcome) -> Finding:
         return Finding("unknown", f"{what}: not proved ({outcome.reason})")
+
+
+class Analyzer(Session):
+    """One spec, asked the questions of `rules check` and enumerated for `rules table`."""
+
+    def __init__(self, engine: Engine, timeout: float = TIMEOUT_S):
+        super().__init__([engine], timeout)
+        self.spec = self.specs[0]
+        self.engine, self.compiled, self.dec, self.atoms = engine, engine.compiled, self.spec.dec, self.spec.atoms
+        self.rule_ids, self.over_ids = self.spec.rule_ids, self.spec.over_ids
+
+    def finding(self, kind: str, message: str, query: list, model) -> Finding:
+        obs, (reading,) = self.witness(query, model)
+        return Finding(kind, message, obs, changes(self.base, obs), self.spec.predicates(reading))
 
     # -- check -------------------------------------------------------------------------
     def check(self) -> Report:
@@ -283,11 +309,11 @@ class Analyzer:
 
     def _other_cell(self) -> z3.BoolRef:
         """Excludes the last witness's assignment of atoms, so the next gap is another cell."""
-        return z3.Not(self.cell_term(self.read(self.witnesses.model).truth))
+        return z3.Not(self.cell_term(self.spec.read(self.witnesses.model).truth))
 
     def cell_term(self, truth) -> z3.BoolRef:
         pick = {True: 0, False: 1, None: 2}
-        return z3.And([states[pick[t]] for states, t in zip(self.atom_states, truth)] + [z3.BoolVal(True)])
+        return z3.And([states[pick[t]] for states, t in zip(self.spec.atom_states, truth)] + [z3.BoolVal(True)])
 
     def _rule(self, k: int, rid: str, unique: bool) -> list[Finding]:
         d = self.dec
@@ -350,8 +376,8 @@ class Analyzer:
                     break
                 if out.status == "unknown":
                     raise NotProved(f"after {len(cells)} cells: {out.reason}")
-                term = self.cell_term(self.read(out.model).truth)
-                obs, reading = self.witness([term], out.model, minimise=False)
+                term = self.cell_term(self.spec.read(out.model).truth)
+                obs, (reading,) = self.witness([term], out.model, minimise=False)
                 cells.append(self._cell(obs, reading))
                 s.add(z3.Not(term))
         finally:
@@ -362,10 +388,9 @@ class Analyzer:
         return Table(self.atoms, cells, True, seconds=time.monotonic() - start)
 
     def _cell(self, obs, reading: Reading) -> Cell:
-        rid, oid = reading.rule_id, reading.override_id
-        selected = self.actions[rid] if rid else None
-        action = self.override_actions[oid] if oid else selected
-        return Cell(reading.truth, obs, reading.hits, rid, selected, oid, action)
+        rid = reading.rule_id
+        return Cell(reading.truth, obs, reading.hits, rid, self.spec.actions[rid] if rid else None,
+                    reading.override_id, reading.action)
 
 
 def _raise(exc: Exception):

@@ -147,6 +147,24 @@ def diff_command(old: Path, new: Path, format: DiffFormat = DiffFormat.md,
         raise typer.Exit(report.exit_code)
 
 
+class ImpactFormat(str, Enum):
+    md = "md"
+    json = "json"
+
+
+@rules_app.command("impact")
+@friendly
+def impact_command(old: Path, new: Path, dataset: Path = typer.Option(..., "--dataset", help="a built dataset folder"),
+                   format: ImpactFormat = ImpactFormat.md,
+                   set_: Optional[list[str]] = typer.Option(None, "--set", help="override a parameter of NEW only"),
+                   output_: Optional[str] = typer.Option(None, "--output", "-o")):
+    """How the dataset's stored labels move from OLD to NEW (no simulation): the confusion matrix,
+    the rules involved, example rows, and NEW's determinability ceiling."""
+    from toolkit.dataset.impact import impact, render
+
+    output(render(impact(old, new, dataset, parse_overrides(set_)), format.value), output_)
+
+
 @rules_app.command()
 @friendly
 def decide(spec: Path, input: Path = typer.Option(..., "--input", "-i", help="observations, JSON Lines"),

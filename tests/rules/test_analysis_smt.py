@@ -272,3 +272,28 @@ def test_an_engine_that_disagrees_is_an_internal_error(tmp_path, monkeypatch):
         table(load_engine(p))
     r = runner.invoke(app, ["rules", "table", str(p)])
     assert r.exit_code == 70 and "internal error" in r.output
+
+
+def test_the_encoding_evaluates_observations_as_the_engine_does(default_spec):
+    """The encoding as an evaluator (its entry in the cross-evaluator property test): on random
+    observations around the shipped spec's thresholds, a rule's condition is true exactly where
+    the engine says it holds."""
+    import random
+
+    from toolkit.rules.codegen import coin_value
+    from toolkit.rules.smt import truths
+
+    engine = load_engine(default_spec)
+    rng = random.Random(1)
+    for _ in range(60):
+        obs = engine.compiled.examples[rng.randrange(len(engine.compiled.examples))][1].model_dump()
+        obs["ownship"]["dist_to_next_wpt_m"] = rng.choice([100.0, 400.0, 401.0, 2000.0])
+        obs["ownship"]["speed_mps"] = rng.choice([25.0, 30.0, 42.0])
+        obs["intruders"] = obs["intruders"][:rng.randint(0, 2)]
+        for k, i in enumerate(obs["intruders"]):
+            i["id"], i["speed_mps"] = f"B{k}{rng.randint(0, 9)}", rng.choice([25.0, 30.0])
+            i["distance_m"] = 100.0 + 200 * k + rng.choice([0.0, 50.0, 300.0])
+            i["ahead"], i["time_to_collision_s"] = rng.random() < 0.5, rng.choice([None, 12.0])
+        o = Observation.model_validate(obs)
+        values = truths(engine.compiled, o, engine.seed, coin_value)
+        assert [rid for rid, v in values.items() if v is True] == engine.hits(o), obs

@@ -543,11 +543,49 @@ class Witnesses:
         return model
 
 
+def truths(compiled, observation, seed: int, coin_value: Callable[[int, str, str], bool]) -> dict[str, bool | None]:
+    """Every rule condition's three-valued value (None: missing) on one concrete observation, by
+    this encoding alone: the observation's values pinned, each coin fixed to its seeded value.
+    The static analysis's entry in the cross-evaluator property test (issue 11 point 2)."""
+    obs = observation.model_dump() if hasattr(observation, "model_dump") else observation
+    domain = Domain()
+    coin = z3.Function("coin", z3.IntSort(), z3.IntSort(), z3.BoolSort())
+    pairs: set = set()
+    enc = Encoder(compiled, domain, coin, pairs)
+    vals = {r.id: enc.encode(e.tree) for r, e in compiled.rules}
+    n = len(obs["intruders"])
+    pins, texts = [domain.count == n], {}
+    for (slot, name), v in list(domain.vars.items()):
+        if slot is not None and slot >= n:
+            continue
+        x = (obs["ownship"] if slot is None else obs["intruders"][slot])[name]
+        if slot is not None and name in NULLABLE:
+            domain.known(slot, name)  # creates the null flag
+            pins.append(domain.nulls[(slot, name)] == z3.BoolVal(x is None))
+        if x is None:
+            continue
+        if isinstance(x, str):
+            texts[v.get_id()] = x
+        pins.append(v == (z3.BoolVal(x) if isinstance(x, bool) else domain.string(x) if isinstance(x, str) else real(x)))
+    names = {c: t for t, c in domain.codes.items()}
+    for a, b in pairs:  # an argument is a constant, or a field the observation gives (None: absent)
+        sa, sb = (names[t.as_long()] if z3.is_int_value(t) else texts.get(t.get_id()) for t in (a, b))
+        if sa is not None and sb is not None:
+            pins.append(coin(a, b) == z3.BoolVal(coin_value(seed, sa, sb)))
+    solver = z3.Solver()
+    solver.add(*pins, *coin_axioms(coin, pairs))
+    if solver.check() != z3.sat:
+        raise EncodingMismatch(f"the observation contradicts the encoding's axioms: {obs}")
+    m = solver.model()
+    return {rid: (z3.is_true(m.eval(v.value, model_completion=True))
+                  if z3.is_true(m.eval(v.known, model_completion=True)) else None) for rid, v in vals.items()}
+
+
 class EncodingMismatch(Exception):
     """The z3 encoding and the native engine decide a witness differently: a bug in one of
     them, never a property of the spec (deliberately not a RuntimeError, which the CLI turns
     into a one-line user error)."""
 
 
-__all__ = ["Domain", "Encoder", "Val", "Decision", "decision", "Problem", "Budget", "Outcome", "Witnesses",
+__all__ = ["truths", "Domain", "Encoder", "Val", "Decision", "decision", "Problem", "Budget", "Outcome", "Witnesses",
            "EncodingMismatch", "default_observation", "kleene_and", "kleene_or", "string_domains"]

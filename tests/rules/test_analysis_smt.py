@@ -297,3 +297,31 @@ def test_the_encoding_evaluates_observations_as_the_engine_does(default_spec):
         o = Observation.model_validate(obs)
         values = truths(engine.compiled, o, engine.seed, coin_value)
         assert [rid for rid, v in values.items() if v is True] == engine.hits(o), obs
+
+
+def test_two_observations_in_one_query(default_spec):
+    """Two Domains (prefixed variables, shared string codes) encode two observations at once, as
+    a determinability proof needs: here, two that differ only in the ownship's distance to the
+    waypoint yet get different actions exist, and none exist when that distance is equal too
+    and every other field the rules read is equal."""
+    import z3
+
+    from toolkit.rules.smt import Domain, decision
+
+    engine = load_engine(default_spec)
+    codes: dict = {}
+    coin = z3.Function("coin", z3.IntSort(), z3.IntSort(), z3.BoolSort())
+    pairs: set = set()
+    one, two = Domain("a.", codes), Domain("b.", codes)
+    d1, d2 = decision(engine.compiled, one, coin, pairs), decision(engine.compiled, two, coin, pairs)
+    assert set(map(str, one.vars.values())).isdisjoint(map(str, two.vars.values()))
+    same = [one.count == two.count] + [one.vars[k] == two.vars[k] for k in one.vars]
+    same += [one.nulls[k] == two.nulls[k] for k in one.nulls]
+    s = z3.Solver()
+    s.add(*one.constraints, *two.constraints, d1.decided, d2.decided, d1.action != d2.action)
+    s.push()
+    s.add(*[c for (k, c) in zip(one.vars, same[1:]) if k != (None, "dist_to_next_wpt_m")], same[0])
+    assert s.check() == z3.sat
+    s.pop()
+    s.add(*same)
+    assert s.check() == z3.unsat

@@ -89,13 +89,18 @@ def real(x: float) -> z3.ArithRef:
 class Domain:
     """The z3 variables of one observation, created for the fields read, with their constraints."""
 
-    def __init__(self):
-        self.count = z3.Int("len(intruders)")
+    def __init__(self, prefix: str = "", codes: dict[str, int] | None = None):
+        """`prefix` names this observation's variables apart from another Domain's, and `codes`,
+        shared, gives equal strings equal codes in both: two observations in one query (two
+        that render the same prompt, say)."""
+        self.prefix = prefix
+        self.count = z3.Int(f"{prefix}len(intruders)")
         self.present = [self.count >= k + 1 for k in range(MAX_INTRUDERS)]
         self.vars: dict[tuple[int | None, str], z3.ExprRef] = {}
         self.nulls: dict[tuple[int, str], z3.BoolRef] = {}
         self.constraints: list[z3.BoolRef] = [self.count >= 0, self.count <= MAX_INTRUDERS]
-        self.codes: dict[str, int] = {}  # strings are integer codes: equality is all the language asks of them
+        # strings are integer codes: equality is all the language asks of them
+        self.codes: dict[str, int] = {} if codes is None else codes
         self.compared: dict[str, set[str]] = {}  # free string field -> the constants conditions compare it with
         self.linked: list[tuple[str, str]] = []  # free string fields compared with each other
 
@@ -125,7 +130,7 @@ class Domain:
         if key in self.vars:
             return self.vars[key]
         typ = (OWNSHIP_TYPES if slot is None else INTRUDER_TYPES)[name]
-        label = f"ownship.{name}" if slot is None else f"intruders[{slot}].{name}"
+        label = self.prefix + (f"ownship.{name}" if slot is None else f"intruders[{slot}].{name}")
         v = self.vars[key] = (z3.Real if typ == NUM else z3.Bool if typ == BOOL else z3.Int)(label)
         self._constrain(slot, name, v)
         return v
@@ -134,7 +139,7 @@ class Domain:
         if name not in NULLABLE:
             return self.present[slot]
         if (slot, name) not in self.nulls:
-            self.nulls[(slot, name)] = z3.Bool(f"intruders[{slot}].{name} is null")
+            self.nulls[(slot, name)] = z3.Bool(f"{self.prefix}intruders[{slot}].{name} is null")
         return z3.And(self.present[slot], z3.Not(self.nulls[(slot, name)]))
 
     def _constrain(self, slot, name, v) -> None:

@@ -38,10 +38,13 @@ def rule(id_, when, then="hold"):
 
 
 def decided_by_both(path, witness):
-    """The witness, as both engines see it: the rules that hold (durable: its decision)."""
+    """The witness as an observation, and the native engine, once durable_rules has found the
+    same rules holding on it."""
     obs = Observation.model_validate(witness)
-    native, durable = load_engine(path), load_engine(path, engine="durable")
-    return obs, native, durable
+    native = load_engine(path)
+    with load_engine(path, engine="durable") as durable:
+        assert durable.hits(obs) == native.hits(obs), witness
+    return obs, native
 
 
 def three_valued() -> bool:
@@ -78,7 +81,7 @@ def test_overlap_on_the_mean_of_two_intruders(tmp_path):
     found, engine = findings(p)
     assert [f.kind for f in found] == ["overlap"]
     assert "'fast_pair' and 'slow_lead'" in found[0].message
-    obs, native, durable = decided_by_both(p, found[0].witness)
+    obs, native = decided_by_both(p, found[0].witness)
     s0, s1 = (i.speed_mps for i in obs.intruders)
     assert s0 < 12 and s1 < 29 and s0 + s1 > 40
     assert native.hits(obs) == ["fast_pair", "slow_lead"]
@@ -95,7 +98,7 @@ def test_gap_on_a_difference_of_three_fields(tmp_path):
     ], hit_policy="FIRST")
     found, _ = findings(p, "gap")
     assert found
-    obs, native, durable = decided_by_both(p, found[0].witness)
+    obs, native = decided_by_both(p, found[0].witness)
     o, (a, b) = obs.ownship, obs.intruders
     assert o.speed_mps - (a.speed_mps + b.speed_mps) / 2 == 5
     assert native.hits(obs) == []
@@ -134,8 +137,9 @@ def test_string_predicates_are_explored(tmp_path):
     ])
     found, _ = findings(p)
     assert [f.kind for f in found] == ["overlap"]
-    o = Observation.model_validate(found[0].witness).ownship
-    assert (o.next_wpt_type, o.route_id) == ("Merge", "A")
+    obs, native = decided_by_both(p, found[0].witness)
+    assert (obs.ownship.next_wpt_type, obs.ownship.route_id) == ("Merge", "A")
+    assert native.hits(obs) == ["merge", "route_a"]
 
 
 def test_coin_is_antisymmetric_so_go_and_yield_cover_the_pair(tmp_path):
@@ -145,9 +149,9 @@ def test_coin_is_antisymmetric_so_go_and_yield_cover_the_pair(tmp_path):
     assert findings(p)[0] == []
     bad = spec_file(tmp_path, [rule("go", go, "accelerate"), rule("fast_go", f"{go} and ownship.speed_mps > 30"),
                                rule("yield", give, "decelerate"), rule("alone", "len(intruders) == 0")], name="bad")
-    found, native = findings(bad)
+    found, _ = findings(bad)
     assert [f.kind for f in found] == ["overlap"]
-    obs = Observation.model_validate(found[0].witness)
+    obs, native = decided_by_both(bad, found[0].witness)
     assert native.hits(obs) == ["go", "fast_go"]  # the witness's ids really win the seeded coin
 
 

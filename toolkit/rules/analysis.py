@@ -130,10 +130,11 @@ class Report:
 
 @dataclass
 class Table:
+    """Proven cells: the solver showed that no other assignment of the atoms is possible (a table
+    that could not be completed raises NotProved instead)."""
+
     atoms: list[Atom]
     cells: list[Cell]
-    proved: bool          # the cells cover the domain (the solver said so)
-    reason: str = ""      # why not, when not
     seconds: float = 0.0
 
 
@@ -385,7 +386,7 @@ class Analyzer(Session):
         order = {True: 0, False: 1, None: 2}
         cells.sort(key=lambda c: (self.rule_ids.index(c.rule_id) if c.rule_id else -1, c.override_id or "",
                                   tuple(order[t] for t in c.truth)))
-        return Table(self.atoms, cells, True, seconds=time.monotonic() - start)
+        return Table(self.atoms, cells, time.monotonic() - start)
 
     def _cell(self, obs, reading: Reading) -> Cell:
         rid = reading.rule_id

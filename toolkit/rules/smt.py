@@ -26,15 +26,14 @@ argument terms; a witness gets concrete ids whose real (seeded) coin values are 
 from __future__ import annotations
 
 import ast
-import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any, Callable, Literal, get_args, get_origin
 
 import z3
 
-from toolkit.spec.expr import BOOL, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, STR, Expr
+from toolkit.spec.expr import BOOL, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, STR
 from toolkit.spec.observation import Intruder, Ownship
 
 MEMORY_MB = 1536  # z3's own allocation cap: a query past it answers unknown, never a swap storm
@@ -346,8 +345,8 @@ class Budget:
     """An overall time-out shared by many queries: each query gets a slice of what is left,
     so one query the solver gives up on cannot starve the others."""
 
-    def __init__(self, seconds: float, slices: int = 8):
-        self.deadline, self.slices = time.monotonic() + seconds, slices
+    def __init__(self, seconds: float):
+        self.deadline = time.monotonic() + seconds
 
     def left(self) -> float:
         return self.deadline - time.monotonic()

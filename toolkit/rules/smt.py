@@ -427,6 +427,10 @@ def _nice(x: float) -> list[float]:
     return out
 
 
+def _type(slot: int | None, name: str) -> str:
+    return (OWNSHIP_TYPES if slot is None else INTRUDER_TYPES)[name]
+
+
 def _order(item) -> tuple:
     (slot, name), _ = item
     return (slot is not None, slot or 0, name)
@@ -467,8 +471,8 @@ class Witnesses:
         names = self._names(model, live)
         obs = {"ownship": dict(self.base["ownship"]), "intruders": [dict(i) for i in self.base["intruders"][:n]]}
         for (slot, name), v in live:
-            x = ev(v)
-            value = z3.is_true(x) if z3.is_bool(v) else py_number(x) if z3.is_real(v) else names[x.as_long()]
+            x, typ = ev(v), _type(slot, name)
+            value = z3.is_true(x) if typ == BOOL else py_number(x) if typ == NUM else names[x.as_long()]
             (obs["ownship"] if slot is None else obs["intruders"][slot])[name] = value
         for (slot, name), flag in d.nulls.items():
             if slot < n and z3.is_true(ev(flag)):
@@ -486,7 +490,7 @@ class Witnesses:
         required = {(ev(a).as_long(), ev(b).as_long()): z3.is_true(ev(c))
                     for a, b, c, fields in self.coins if self._present(fields, n)}
         for (slot, name), v in live:
-            if z3.is_real(v) or z3.is_bool(v):
+            if _type(slot, name) != STR:
                 continue
             code = ev(v).as_long()
             if code in names:

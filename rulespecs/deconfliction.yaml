@@ -1,11 +1,35 @@
-# The rule-based deconfliction policy of Appendix A, made precise.
+# The rule-based deconfliction policy of Appendix A, as written, made precise.
 # `toolkit rules check rulespecs/deconfliction.yaml` proves it complete; `toolkit rules table`
-# prints every feasible case; `toolkit rules test` runs the examples at the bottom.
+# prints every feasible case; `toolkit rules test` runs the examples at the bottom (the first
+# is Appendix B's record).
+#
+# Rule order is the appendix's: the far set (its three bullets), then the near set (its four
+# bullets: same route ahead, other route ahead, the collision tie-break, clear), then the speed
+# constraint. Under FIRST hit the near and far sets never overlap, so their order between
+# them does not matter; inside the near set it does. The choices the appendix leaves open:
+# - "near" is d_wp <= d_safe, the appendix's split; one safe distance serves as the threat
+#   radius and as the near/far switch (the appendix names one d_safe).
+# - The near set's "intruder ahead" bullets count intruders within the safe distance: the
+#   fourth bullet's "no intruder ahead within the safety distance" is their complement.
+# - The tie-break is joint: "the intruder is assigned the opposite action". It applies to the
+#   pair on different routes inside the collision distance, each the other's closest intruder
+#   (the simulation lists a drone inside the NMAC radius as an intruder whichever is ahead:
+#   sim.yaml `intruders: front`), so each drone decides its own half: the faster accelerates,
+#   the slower decelerates, equal speeds draw coin(own, other), which is always
+#   not coin(other, own). The pair's two drones thus get opposite actions whichever is the
+#   ownship. For that the other-route bullet yields to it inside the collision distance (else it
+#   would fire first for the drone behind and the tie-break could never be reached). A same-
+#   route pair is already opposite: the drone behind decelerates (same route ahead), the one in
+#   front accelerates (clear), so the tie-break leaves it alone; it never lets a faster drone
+#   accelerate into a slower one ahead on its own route.
+# - Speeds tie when exactly equal (Appendix B's two X drones both fly 34.98 m/s).
+# - The speed constraint compares v +- a*T with [v_min, v_max], T the decision interval.
 name: deconfliction
 description: >
-  Appendix A of "LLM-based tactical deconfliction" (FIRST hit): near/far from the next
-  waypoint, threats within the safe distance ahead or behind, a speed-based tie-break
-  inside the collision distance, then the speed-limit override.
+  Appendix A of "LLM-based tactical deconfliction" (FIRST hit, the appendix's order): far from
+  the next waypoint, cruise or follow the threats within the safe distance; near it, yield to
+  traffic ahead on the same or another route, a joint speed-based tie-break inside the collision
+  distance, else clear the waypoint; then the speed-limit override.
 actions: [accelerate, hold, decelerate]
 hit_policy: FIRST
 
@@ -20,13 +44,15 @@ parameters:
   collision_distance_m:
     value: 150
     unit: m
-    description: inside it, the speed-based tie-break of rule 1 applies
-    source: loss-of-separation distance of the same group's BlueSky work (Brittain & Wei, D2MAV-A)
+    description: inside it, the joint speed-based tie-break applies
+    source: loss-of-separation distance of the same group's BlueSky work (Brittain & Wei, D2MAV-A); the NMAC radius
   decision_interval_s:
-    value: 5
+    value: 1
     unit: s
     description: time between decisions; one action changes the speed by accel * interval
-    source: D2MAV-A decides every 4-12 s; 5 s keeps one action under ~9 m/s of speed change
+    source: >
+      Section 6 decides "at each simulation time step" (1 s, sim.yaml), and Appendix B's
+      "speed_change_per_second" reads as one action changing the speed for one second
 
 features:
   near:
@@ -34,57 +60,66 @@ features:
     description: the ownship is near its next (bottleneck) waypoint
   threat:
     expr: any(i.distance_m <= safe_distance_m for i in intruders)
-    description: some front intruder is within the safe distance
+    description: some intruder is within the safe distance
   threat_ahead:
     expr: any(i.distance_m <= safe_distance_m and i.ahead for i in intruders)
+  collision_pair:
+    # intruders are sorted closest first, so intruders[0] is the closest intruder
+    expr: len(intruders) > 0 and intruders[0].distance_m <= collision_distance_m and not intruders[0].same_route
+    description: the closest intruder is on another route inside the collision distance (the tie-break's pair)
   threat_ahead_same_route:
     expr: any(i.distance_m <= safe_distance_m and i.ahead and i.same_route for i in intruders)
   threat_ahead_other_route:
-    expr: any(i.distance_m <= safe_distance_m and i.ahead and not i.same_route for i in intruders)
-  collision_risk:
-    # intruders are sorted closest first, so intruders[0] is the closest such intruder
-    expr: len(intruders) > 0 and intruders[0].distance_m <= collision_distance_m
+    expr: >
+      any(i.distance_m <= safe_distance_m and i.ahead and not i.same_route
+          and not (collision_pair and i.distance_m <= collision_distance_m) for i in intruders)
+    description: traffic ahead on another route, except inside the collision distance of a tie-break pair
   speed_advantage:
     expr: ownship.speed_mps - intruders[0].speed_mps if len(intruders) > 0 else 0
     description: ownship speed minus the closest intruder's speed (m/s)
 
 rules:
-  - id: near_collision_faster
-    when: near and collision_risk and speed_advantage > 0
-    then: accelerate
-    description: inside the collision distance with a speed advantage, clear the waypoint first
-  - id: near_collision_slower
-    when: near and collision_risk and speed_advantage < 0
-    then: decelerate
-  - id: near_collision_tie_go
-    when: near and collision_risk and speed_advantage == 0 and coin(ownship.id, intruders[0].id)
-    then: accelerate
-    description: equal speeds, a seeded coin on the pair; the intruder draws the opposite
-  - id: near_collision_tie_yield
-    when: near and collision_risk and speed_advantage == 0 and not coin(ownship.id, intruders[0].id)
-    then: decelerate
-  - id: near_threat_ahead_same_route
-    when: near and threat_ahead_same_route
-    then: decelerate
-  - id: near_threat_ahead_other_route
-    when: near and threat_ahead_other_route
-    then: decelerate
-  - id: near_clear
-    when: near and not threat_ahead
-    then: accelerate
-    description: no threat ahead near the waypoint, clear it
+  # Far from the next waypoint (d_wp > d_safe)
   - id: far_clear_slow
     when: not near and not threat and ownship.speed_mps < ownship.desired_speed_mps
     then: accelerate
+    description: no intruder within the safety distance, below the desired speed
   - id: far_clear_cruise
     when: not near and not threat and ownship.speed_mps >= ownship.desired_speed_mps
     then: hold
+    description: no intruder within the safety distance, at or above the desired speed
   - id: far_threat_ahead
     when: not near and threat_ahead
     then: decelerate
   - id: far_threat_behind
     when: not near and threat and not threat_ahead
     then: accelerate
+  # Near the next waypoint (d_wp <= d_safe)
+  - id: near_threat_ahead_same_route
+    when: near and threat_ahead_same_route
+    then: decelerate
+  - id: near_threat_ahead_other_route
+    when: near and threat_ahead_other_route
+    then: decelerate
+  - id: near_collision_faster
+    when: near and collision_pair and speed_advantage > 0
+    then: accelerate
+    description: inside the collision distance with a speed advantage, clear the waypoint first
+  - id: near_collision_slower
+    when: near and collision_pair and speed_advantage < 0
+    then: decelerate
+    description: the pair's other drone, with the advantage, accelerates
+  - id: near_collision_tie_go
+    when: near and collision_pair and speed_advantage == 0 and coin(ownship.id, intruders[0].id)
+    then: accelerate
+    description: equal speeds, a seeded coin on the pair; the intruder draws the opposite
+  - id: near_collision_tie_yield
+    when: near and collision_pair and speed_advantage == 0 and not coin(ownship.id, intruders[0].id)
+    then: decelerate
+  - id: near_clear
+    when: near and not threat_ahead and not collision_pair
+    then: accelerate
+    description: no intruder ahead within the safety distance, accelerate toward the waypoint
 
 overrides:
   - id: speed_limit
@@ -101,17 +136,40 @@ examples:
     ownship: {id: A01, type: Google Wing Hummingbird, config: X, lat: 33.15, lon: -96.82,
               alt_m: 121.92, heading_deg: 20, speed_mps: 30, min_speed_mps: 0,
               max_speed_mps: 44.88, accel_mps2: 1.71, desired_speed_mps: 33, route_id: R1,
-              next_wpt_id: WP4, next_wpt_type: Intersection, dist_to_next_wpt_m: 2000,
+              next_wpt_id: WP4, next_wpt_type: Merge, dist_to_next_wpt_m: 2000,
               sensing_range_m: 1000, last_action: hold, had_nmac: false}
     intruder: {id: B01, type: Amazon Prime Air - MK30, config: Y, lat: 33.151, lon: -96.82,
                alt_m: 121.92, heading_deg: 20, speed_mps: 25, route_id: R1, next_wpt_id: WP4,
-               next_wpt_type: Intersection, dist_to_next_wpt_m: 1800, last_action: hold,
+               next_wpt_type: Merge, dist_to_next_wpt_m: 1800, last_action: hold,
                distance_m: 300, time_to_collision_s: 60, same_route: true, ahead: true}
   cases:
-    - name: Appendix B record, intruders beyond the safe distance, above desired speed
+    # Appendix B's record, every value as the listing prints it. Its "inf" time to collision is
+    # null here (the schema's "never"); its config is not printed: X and Y by its speed limits
+    # and accelerations (41.16 m/s and 1.7 m/s^2 are X-like, 30.87 and 1.03 Y-like, Table 1).
+    # The listing calls D02 "first closest" at 1074.77 m and C04 second at 501.82 m, and flags
+    # D02 on the same route although its route is R_4: both kept as printed (no rule reads the
+    # order beyond the collision pair, or same_route beyond the safe distance). Neither intruder
+    # is within the 400 m safe distance, the ownship (34.98 m/s) is above its desired speed
+    # (33.44), far from WP4 (4759.71 m): the appendix's "otherwise, it maintains its current
+    # speed", Hold, the record's action.
+    - name: Appendix B record
       given:
-        ownship: {dist_to_next_wpt_m: 4759.71, speed_mps: 34.98, desired_speed_mps: 33.44}
-        intruders: [{distance_m: 501.82}, {id: C04, distance_m: 1074.77, time_to_collision_s: null}]
+        ownship: {id: A03, type: Amazon Prime Air - MK30 Model, config: X, lat: 33.137421,
+                  lon: -96.861632, next_wpt_id: WP4, next_wpt_type: Intersection,
+                  dist_to_next_wpt_m: 4759.71, speed_mps: 34.98, min_speed_mps: 0.0,
+                  max_speed_mps: 41.16, accel_mps2: 1.7, heading_deg: 20.13, alt_m: 376.82,
+                  route_id: R_3, last_action: hold, desired_speed_mps: 33.44, had_nmac: false}
+        intruders:
+          - {id: D02, type: Google X-Wing, config: Y, lat: 33.14653, lon: -96.85777,
+             next_wpt_id: WP4, next_wpt_type: Intersection, dist_to_next_wpt_m: 3685.01,
+             speed_mps: 25.72, heading_deg: 20.31, alt_m: 347.56, route_id: R_4,
+             last_action: hold, distance_m: 1074.77, time_to_collision_s: 116.05,
+             same_route: true, ahead: true}
+          - {id: C04, type: Amazon Prime Air - MK30 Model, config: X, lat: 33.141682,
+             lon: -96.859853, next_wpt_id: WP4, next_wpt_type: Intersection,
+             dist_to_next_wpt_m: 4257.95, speed_mps: 34.98, heading_deg: 20.24, alt_m: 355.92,
+             route_id: R_3, last_action: hold, distance_m: 501.82, time_to_collision_s: null,
+             same_route: true, ahead: true}
       expect: hold
       rule: far_clear_cruise
     - name: far, clear, below desired speed
@@ -132,12 +190,24 @@ examples:
         intruders: [{distance_m: 250, same_route: false, route_id: R2}]
       expect: decelerate
       rule: near_threat_ahead_other_route
-    - name: near, inside collision distance with a speed advantage
+    - name: near, a faster drone 110 m behind a slower one on the same route yields
       given:
         ownship: {dist_to_next_wpt_m: 300, speed_mps: 30}
-        intruders: [{distance_m: 120, speed_mps: 25}]
+        intruders: [{distance_m: 110, speed_mps: 25}]
+      expect: decelerate
+      rule: near_threat_ahead_same_route
+    - name: near, a merging pair inside the collision distance, the faster (behind) accelerates
+      given:
+        ownship: {dist_to_next_wpt_m: 300, speed_mps: 30}
+        intruders: [{distance_m: 120, speed_mps: 25, same_route: false, route_id: R2}]
       expect: accelerate
       rule: near_collision_faster
+    - name: near, the same pair seen from the slower drone (ahead), which decelerates
+      given:
+        ownship: {id: B01, dist_to_next_wpt_m: 250, speed_mps: 25}
+        intruders: [{id: A01, distance_m: 120, speed_mps: 30, same_route: false, route_id: R2, ahead: false}]
+      expect: decelerate
+      rule: near_collision_slower
     - name: near, clear ahead
       given:
         ownship: {dist_to_next_wpt_m: 100}
@@ -146,6 +216,6 @@ examples:
       rule: near_clear
     - name: near the speed limit, acceleration becomes hold
       given:
-        ownship: {dist_to_next_wpt_m: 100, speed_mps: 40}
+        ownship: {dist_to_next_wpt_m: 100, speed_mps: 44}
       expect: hold
       rule: speed_limit

@@ -1,12 +1,13 @@
 # Closed-loop scenario A (Figure 3): 5 routes, 5 agents per route, random spawn times.
-# West merge with two feeders, the crossing corridor, and the north merge with both feeders.
+# The west merge with two of its feeders (the straight one and the northern), the whole
+# south merge, all crossing at the intersection.
 name: A
-description: Figure 3 scenario A, routes R1 R2 R5 R6 R7, 5 drones each
+description: Figure 3 scenario A, routes R1 R3 R4 R5 R6, 5 drones each
 agents: agents.yaml
 airspace: frisco_airspace.yaml
 sim: sim.yaml
 routes:
-  pool: [R1, R2, R5, R6, R7]
+  pool: [R1, R3, R4, R5, R6]
   count: {min: 5, max: 5}        # all of them
 traffic:
   per_route: 5                   # Figure 3: "each of which hosts 5 agents"

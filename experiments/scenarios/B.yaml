@@ -1,12 +1,13 @@
 # Closed-loop scenario B (Figure 3): 5 routes, 5 agents per route, random spawn times.
-# Three feeders into the west merge, the crossing corridor and one north-merge feeder.
+# The whole west merge, the south merge with two of its feeders (the straight one and the
+# eastern), all crossing at the intersection.
 name: B
-description: Figure 3 scenario B, routes R1 R2 R3 R5 R6, 5 drones each
+description: Figure 3 scenario B, routes R1 R2 R3 R4 R6, 5 drones each
 agents: agents.yaml
 airspace: frisco_airspace.yaml
 sim: sim.yaml
 routes:
-  pool: [R1, R2, R3, R5, R6]
+  pool: [R1, R2, R3, R4, R6]
   count: {min: 5, max: 5}
 traffic:
   per_route: 5                   # Figure 3

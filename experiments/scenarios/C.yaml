@@ -1,5 +1,5 @@
 # Closed-loop scenario C (Figure 3): 6 routes, 5 agents per route, random spawn times.
-# The densest: all four west-merge feeders, the crossing corridor and one north-merge feeder.
+# The densest: both merges with all three feeders each, crossing at the intersection.
 name: C
 description: Figure 3 scenario C, routes R1-R6, 5 drones each
 agents: agents.yaml

@@ -1,12 +1,12 @@
 # The dataset scenario of Section 4 ("Scenario Configurations"): per seed, 4-6 active routes
 # of the Frisco pool, 20-30 drones, configurations X and Y mixed, random spawn times.
 name: frisco
-description: Section 4 dataset draw, 4-6 of 7 routes, 20-30 drones per episode
+description: Section 4 dataset draw, 4-6 of 6 routes, 20-30 drones per episode
 agents: agents.yaml
 airspace: frisco_airspace.yaml
 sim: sim.yaml
 routes:
-  pool: [R1, R2, R3, R4, R5, R6, R7]
+  pool: [R1, R2, R3, R4, R5, R6]
   count: {min: 4, max: 6}        # Section 4: "randomly varied between four and six"
 traffic:
   total: {min: 20, max: 30}      # Section 4: "each scenario involves 20-30 sUASs"

@@ -19,6 +19,7 @@ class ProbePolicy:
         self.route_of = {p.id: p.route_id for p in draw_agents(scenario, seed)}
         self.decision_interval_s = inner.decision_interval_s
         self.airspace, self.nmac_m = scenario.airspace, scenario.sim.nmac_horizontal_m.value
+        self.sim = scenario.sim
         self.failures: list[str] = []
         self.checked = self.intruders = 0
 
@@ -56,7 +57,10 @@ class ProbePolicy:
         for j, other in enumerate(ids):
             route = self.airspace.routes[self.route_of[other]]
             dist = float(geo.kwikdist(t.lat[i], t.lon[i], t.lat[j], t.lon[j])) * NM
-            if j != i and own.next_wpt_id in route and dist <= own.sensing_range_m:
+            _, dj = geo.qdrdist(t.lat[j], t.lon[j], wp.lat, wp.lon)
+            front = float(dj) * NM < own.dist_to_next_wpt_m or dist < self.nmac_m
+            if j != i and own.next_wpt_id in route and dist <= own.sensing_range_m and \
+                    (front or self.sim.intruders == "converging"):
                 eligible.append((dist, other, j))
         eligible.sort()
         kept = [x.id for x in o.intruders]
@@ -77,9 +81,16 @@ class ProbePolicy:
             if x.same_route != (x.route_id == own.route_id):
                 self._fail(o, f"{x.id} same_route")
             if x.time_to_collision_s is not None and x.time_to_collision_s > 0:
-                miss = _separation_after(t, i, j, x.time_to_collision_s)
-                if not math.isclose(miss, self.nmac_m, rel_tol=1e-3):
-                    self._fail(o, f"{x.id} after ttc {x.time_to_collision_s:.1f} s they are {miss:.1f} m apart")
+                if self.sim.time_to_collision == "nmac_radius":
+                    miss = _separation_after(t, i, j, x.time_to_collision_s)
+                    if not math.isclose(miss, self.nmac_m, rel_tol=1e-3):
+                        self._fail(o, f"{x.id} after ttc {x.time_to_collision_s:.1f} s they are {miss:.1f} m apart")
+                else:   # distance / closing speed, the closing speed by a finite difference
+                    h = 1e-3
+                    closing = (_separation_after(t, i, j, 0.0) - _separation_after(t, i, j, h)) / h
+                    if not math.isclose(x.time_to_collision_s, x.distance_m / closing, rel_tol=1e-3):
+                        self._fail(o, f"{x.id} ttc {x.time_to_collision_s:.2f} s != distance / closing speed "
+                                      f"{x.distance_m / closing:.2f} s")
 
 
 def _separation_after(t, i: int, j: int, dt: float) -> float:

@@ -140,6 +140,11 @@ class _Counting:
             self.decision_interval_s = inner.decision_interval_s
         self.decisions, self.seconds = 0, 0.0
 
+    @property
+    def last_reasons(self):
+        """The inner policy's rules behind its last actions, for NMAC forensics (None: it has none)."""
+        return getattr(self.inner, "last_reasons", None)
+
     def act(self, observations):
         t0 = time.perf_counter()
         out = self.inner.act(observations)

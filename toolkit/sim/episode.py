@@ -6,8 +6,11 @@ policy's action becomes a speed target: accelerate -> v + a*T, decelerate -> v -
 acceleration and T the decision interval. BlueSky's autopilot flies the target and its
 performance model ramps the speed at exactly a (toolkit.sim.perf), so a target is reached
 at the next decision. NMACs are checked every step; a drone that passes its last waypoint
-is deleted (it leaves the airspace). The episode ends when every drone has left, or at the
-time cap.
+is deleted (it leaves the airspace); under `on_nmac: remove` (sim settings) both drones of
+an NMAC are deleted too, their flights ended unsuccessfully at the NMAC. Every decision is
+logged per agent (action, and the rule and override when the policy reports them), and
+every NMAC carries its forensics (toolkit.sim.forensics). The episode ends when every drone
+has left, or at the time cap.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy as np
 from toolkit.sim import session
 from toolkit.sim.commands import spawn_commands
 from toolkit.sim.draw import AgentPlan, draw_agents
+from toolkit.sim.forensics import Decision, Locator, forensics
 from toolkit.sim.nmac import NmacEvent, NmacMonitor
 from toolkit.sim.observe import FleetState, ObservationBuilder
 from toolkit.sim.policies import policy_for
@@ -42,8 +46,9 @@ class AgentOutcome:
     spawn_time_s: float
     completed: bool = False          # reached the end of its route before the time cap
     had_nmac: bool = False
-    exit_time_s: Optional[float] = None
-    flight_time_s: Optional[float] = None  # exit - spawn, for completed agents
+    removed: bool = False            # taken out at its NMAC (on_nmac: remove)
+    exit_time_s: Optional[float] = None     # left the airspace: route end, or removal at an NMAC
+    flight_time_s: Optional[float] = None  # exit - spawn
 
 
 @dataclass
@@ -58,6 +63,7 @@ class EpisodeResult:
     actions: list[str] = field(default_factory=list)          # parallel to observations
     trajectories: dict[str, list[tuple[float, float, float, float, float]]] = field(default_factory=dict)
     speed_commands: list[tuple[float, str, float, float]] = field(default_factory=list)  # t, id, TAS, alt
+    decisions: dict[str, list[Decision]] = field(default_factory=dict)   # per agent, in time order
     sim_time_s: float = 0.0
     ended_by: str = ""               # "all exited" | "time cap"
     timing: dict[str, float] = field(default_factory=dict)     # wall seconds per phase
@@ -110,6 +116,7 @@ class _Fleet:
         self.accel = np.array([c.accel_mps2 for c in cfg])
         self.last_action = ["hold"] * len(plans)
         self.had_nmac = np.zeros(len(plans), bool)
+        self.locator = Locator(scenario.airspace)
         self.active: list[int] = []   # plan indices, BlueSky order
 
     def ids(self) -> list[str]:
@@ -178,7 +185,7 @@ def run_episode(scenario: Scenario, seed: int,
             raise RuntimeError(f"BlueSky's clock is stuck at {now} s")
         now = float(bs.sim.simt)
         t0 = time.perf_counter()
-        _record(bs, fleet, builder, monitor, policy_name, now, result)
+        _record(bs, fleet, builder, monitor, policy_name, now, result, sim.on_nmac == "remove")
         left += _exits(bs, fleet, now, result)
         timing["nmac_s"] += time.perf_counter() - t0
         if next_plan == len(plans) and not fleet.active:
@@ -236,6 +243,17 @@ def _decide(bs, fleet: _Fleet, policies: dict[str, Policy], builder: Observation
     bs.traf.ap.selspdcmd(np.arange(len(act)), aero.vtas2cas(target, state.alt))
     for i, k in enumerate(fleet.active):
         fleet.last_action[k] = actions[i]
+    reasons: list = [None] * len(observations)
+    for rows in groups.values():
+        got = getattr(policies[state.ids[rows[0]]], "last_reasons", None)
+        if got is not None and len(got) == len(rows):
+            for i, r in zip(rows, got):
+                reasons[i] = r
+    for agent, a, o, r in zip(state.ids, actions, observations, reasons):
+        first = o.intruders[0] if o.intruders else None
+        result.decisions.setdefault(agent, []).append(Decision(
+            now, a, r[0] if r else None, r[1] if r else None, first.id if first else None,
+            round(first.distance_m, 1) if first else None))
     result.speed_commands.extend(zip([now] * len(act), state.ids, target.tolist(), state.alt.tolist()))
     if record:
         result.observations.extend((step, now, a, o) for a, o in zip(state.ids, observations))
@@ -245,18 +263,28 @@ def _decide(bs, fleet: _Fleet, policies: dict[str, Policy], builder: Observation
 
 
 def _record(bs, fleet: _Fleet, builder: ObservationBuilder, monitor: NmacMonitor, policy_name: dict,
-            now: float, result: EpisodeResult) -> None:
+            now: float, result: EpisodeResult, remove: bool) -> None:
     t = bs.traf
     ids = fleet.ids()
     for i, agent in enumerate(ids):
         result.trajectories[agent].append((now, float(t.lat[i]), float(t.lon[i]), float(t.alt[i]), float(t.tas[i])))
     if len(ids) < 2:
         return
+    hit: set[str] = set()
     for event in monitor.update(now, ids, builder.pair_distances(t.lat, t.lon), t.alt, policy_name):
-        result.nmacs.append(event)
+        routes = tuple(result.outcomes[a].route_id for a in event.agents)
+        result.nmacs.append(event.with_forensics(
+            forensics(now, event.agents, routes, fleet.locator, result.trajectories, result.decisions)))
         for agent in event.agents:
             result.outcomes[agent].had_nmac = True
             fleet.had_nmac[fleet.index[agent]] = True
+        hit.update(event.agents)
+    if hit and remove:
+        gone = [i for i, agent in enumerate(ids) if agent in hit]
+        for i in gone:
+            out = result.outcomes[ids[i]]
+            out.removed, out.exit_time_s, out.flight_time_s = True, now, now - out.spawn_time_s
+        _delete(bs, fleet, gone)
 
 
 def _exits(bs, fleet: _Fleet, now: float, result: EpisodeResult) -> int:
@@ -268,9 +296,14 @@ def _exits(bs, fleet: _Fleet, now: float, result: EpisodeResult) -> int:
         out = result.outcomes[fleet.plans[fleet.active[i]].id]
         out.completed, out.exit_time_s = True, now
         out.flight_time_s = now - out.spawn_time_s
-    bs.traf.delete(done.tolist())
-    gone = set(done.tolist())
+    _delete(bs, fleet, done.tolist())
+    return len(done)
+
+
+def _delete(bs, fleet: _Fleet, rows: list[int]) -> None:
+    """Delete BlueSky aircraft `rows` (indices in its order) and drop them from the active fleet."""
+    bs.traf.delete(rows)
+    gone = set(rows)
     fleet.active = [k for i, k in enumerate(fleet.active) if i not in gone]
     if bs.traf.id != fleet.ids():
         raise RuntimeError("BlueSky's aircraft order diverged from the episode's")
-    return len(done)

@@ -7,7 +7,8 @@ apart, so a long close encounter is one NMAC, not one per step.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -19,9 +20,15 @@ class NmacEvent:
     policies: tuple[str, str]     # each agent's policy name, same order
     distance_m: float
     vertical_m: float
+    forensics: dict[str, Any] = field(default_factory=dict, compare=False)   # toolkit.sim.forensics
+
+    def with_forensics(self, detail: dict[str, Any]) -> "NmacEvent":
+        return replace(self, forensics=detail)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        out = asdict(self)
+        out.update(out.pop("forensics"))
+        return out
 
 
 class NmacMonitor:

@@ -5,16 +5,24 @@ Definitions, vectorised over all agents of a decision step:
   waypoint (the one BlueSky's LNAV flies to; it switches at the fly-by turn start).
 - distance_m between drones: BlueSky's `geo.kwikdist` (flat earth, within 0.05% of
   qdrdist at these ranges), the same distance the NMAC check uses.
-- Front-intruder candidates of an ownship: other drones within its sensing range whose
-  route passes through the ownship's next waypoint (same route, or a route merging or
-  crossing there), i.e. traffic converging on the same bottleneck. The two closest by
-  distance_m are kept, closest first (ties by BlueSky order).
+- Intruder candidates of an ownship (sim setting `intruders`): other drones within its
+  sensing range whose route passes through the ownship's next waypoint (same route, or a
+  route merging or crossing there), i.e. traffic converging on the same bottleneck.
+  `front` (Appendix B's "two closest front intruders"; front = closer to the next
+  bottleneck waypoint) keeps the candidates that are ahead, and any candidate inside the
+  NMAC radius whichever is ahead: Appendix A's collision tie-break gives the two drones
+  of such a pair opposite actions, so each must see the other. `converging` keeps every
+  candidate, ahead or behind. The two closest by distance_m are kept, closest first (ties
+  by BlueSky order).
 - ahead: the intruder is closer than the ownship to the ownship's next waypoint (both
-  by qdrdist), so same-route traffic behind the ownship is a threat that is not ahead.
+  by qdrdist).
 - same_route: both fly the same route id.
-- time_to_collision_s: with constant ground velocities on a local flat earth, the time
-  until the horizontal distance first falls to the NMAC horizontal threshold; 0 when
-  already inside it, None when the two never come that close or are diverging.
+- time_to_collision_s (sim setting `time_to_collision`), with constant ground velocities
+  on a local flat earth: `closing_speed` (Appendix B: 116.05 s = 1074.77 m / 9.26 m/s) is
+  distance_m over the closing speed (the rate at which the distance shrinks, -d'/d), None
+  when the two are not closing; `nmac_radius` is the time until the horizontal distance
+  first falls to the NMAC horizontal threshold, 0 when already inside it, None when the two
+  never come that close or are diverging.
 """
 
 from __future__ import annotations
@@ -66,6 +74,8 @@ class ObservationBuilder:
             self.route_has[r, [self.wp_ids.index(w) for w in chain]] = True
         self.configs = scenario.configurations
         self.nmac_m = scenario.sim.nmac_horizontal_m.value
+        self.ttc = self.time_to_nmac if scenario.sim.time_to_collision == "nmac_radius" else self.time_to_close
+        self.front_only = scenario.sim.intruders == "front"
 
     def pair_distances(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
         """(n, n) horizontal distances in metres."""
@@ -78,13 +88,24 @@ class ObservationBuilder:
                                  np.tile(self.wp_lon, n))
         return np.asarray(d).reshape(n, w) * NM
 
-    def time_to_nmac(self, s: FleetState) -> np.ndarray:
-        """(n, n) seconds until drone j comes within the NMAC radius of drone i; NaN for never."""
+    @staticmethod
+    def relative(s: FleetState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(n, n) east and north offsets (m) and velocities (m/s) of drone j relative to drone i."""
         mean_lat = np.radians((s.lat[:, None] + s.lat[None, :]) / 2)
         east = (s.lon[None, :] - s.lon[:, None]) * np.cos(mean_lat) * DEG_M
         north = (s.lat[None, :] - s.lat[:, None]) * DEG_M
-        ve = s.gs_east[None, :] - s.gs_east[:, None]
-        vn = s.gs_north[None, :] - s.gs_north[:, None]
+        return east, north, s.gs_east[None, :] - s.gs_east[:, None], s.gs_north[None, :] - s.gs_north[:, None]
+
+    def time_to_close(self, s: FleetState, dist: np.ndarray) -> np.ndarray:
+        """(n, n) distance / closing speed (Appendix B), NaN where the two are not closing."""
+        east, north, ve, vn = self.relative(s)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            closing = -(east * ve + north * vn) / np.hypot(east, north)
+            return np.where(closing > 0, dist / closing, np.nan)
+
+    def time_to_nmac(self, s: FleetState, dist: np.ndarray | None = None) -> np.ndarray:
+        """(n, n) seconds until drone j comes within the NMAC radius of drone i; NaN for never."""
+        east, north, ve, vn = self.relative(s)
         a = ve * ve + vn * vn
         b = east * ve + north * vn                       # half the linear coefficient
         c = east * east + north * north - self.nmac_m ** 2
@@ -101,12 +122,14 @@ class ObservationBuilder:
         dist = self.pair_distances(s.lat, s.lon)
         to_wp = self.waypoint_distances(s.lat, s.lon)
         d_next = to_wp[np.arange(n), s.next_wp]
-        ttc = self.time_to_nmac(s)
+        ttc = self.ttc(s, dist)
         # candidates[i, j]: j converges on i's next waypoint and is within i's sensing range
         sensing = np.array([self.configs[c].sensing_range_m for c in s.config])
         candidate = self.route_has[s.route][:, s.next_wp].T & (dist <= sensing[:, None])
         np.fill_diagonal(candidate, False)
         ahead = to_wp[:, s.next_wp].T < d_next[:, None]      # [i, j]: j nearer i's waypoint
+        if self.front_only:
+            candidate &= ahead | (dist < self.nmac_m)
         order = np.argsort(np.where(candidate, dist, np.inf), axis=1, kind="stable")[:, :2]
 
         common = self._common(s, d_next)

@@ -17,14 +17,20 @@ from toolkit.spec.observation import Observation
 
 
 class RulePolicy:
-    """The rule engine (toolkit.rules) as a Policy; one batched decision per step."""
+    """The rule engine (toolkit.rules) as a Policy; one batched decision per step.
+
+    `last_reasons` holds (rule id, override id) of each decision of the last `act` call: the
+    loop logs them for NMAC forensics (a policy without it logs actions only)."""
 
     def __init__(self, engine, name: str = "rules"):
         self.engine, self.name = engine, name
         self.decision_interval_s = float(engine.parameters["decision_interval_s"])
+        self.last_reasons: list[tuple[str, str | None]] = []
 
     def act(self, observations: Sequence[Observation]) -> list[str]:
-        return [d.action for d in self.engine.decide_batch(list(observations))]
+        decisions = self.engine.decide_batch(list(observations))
+        self.last_reasons = [(d.rule_id, d.override_id) for d in decisions]
+        return [d.action for d in decisions]
 
 
 def rule_policy(spec_path: str | os.PathLike, decision_interval_s: float,

@@ -36,7 +36,7 @@ def scn_lines(result: EpisodeResult, scenario: Scenario) -> list[str]:
             timed.append((t, len(timed), line))
             last[agent] = line
     for out in result.outcomes.values():
-        if out.completed:
+        if out.completed or out.removed:
             timed.append((out.exit_time_s, len(timed), f"DEL {out.id}"))
     timed.sort()
     head = [f"# Replay of scenario {scenario.name!r} seed {result.seed} (digest {scenario.digest[:12]}), "

@@ -98,7 +98,11 @@ class Airspace(_Strict):
 
     name: str
     description: str = ""
-    altitude_ft: float = Field(gt=0)
+    altitude_ft: float = Field(gt=0, le=10000)
+    max_turn_deg: float = Field(gt=0, le=180, description="the largest heading change a route may make at "
+                                                          "a waypoint (feeders join at shallow angles)")
+    bottleneck_radius_m: float = Field(600, gt=0, le=10000, description="NMAC forensics: within this distance "
+                                                                       "of a waypoint an NMAC is 'at' it")
     waypoints: dict[str, Waypoint] = Field(min_length=2)
     routes: dict[str, list[str]] = Field(min_length=1)
 
@@ -115,20 +119,48 @@ class Airspace(_Strict):
                     raise source.error(("routes", rid, k), f"undefined waypoint {wid!r}")
                 if k and chain[k - 1] == wid:
                     raise source.error(("routes", rid, k), f"waypoint {wid!r} repeats")
+            for k in range(1, len(chain) - 1):
+                turn = self.turn_deg(*chain[k - 1:k + 2])
+                if turn > self.max_turn_deg + 1e-9:
+                    raise source.error(("routes", rid, k), f"turns {turn:.1f} deg at {chain[k]!r}, more than "
+                                                           f"max_turn_deg ({self.max_turn_deg:g})")
+
+    def bearing_deg(self, a: str, b: str) -> float:
+        """Initial great-circle bearing from waypoint a to b (deg, 0 = north, clockwise)."""
+        p, q = self.waypoints[a], self.waypoints[b]
+        la1, la2, dlon = math.radians(p.lat), math.radians(q.lat), math.radians(q.lon - p.lon)
+        y = math.sin(dlon) * math.cos(la2)
+        x = math.cos(la1) * math.sin(la2) - math.sin(la1) * math.cos(la2) * math.cos(dlon)
+        return math.degrees(math.atan2(y, x)) % 360
+
+    def turn_deg(self, a: str, b: str, c: str) -> float:
+        """Heading change at b of a route a -> b -> c (deg, 0-180)."""
+        d = (self.bearing_deg(b, c) - self.bearing_deg(a, b) + 180) % 360 - 180
+        return abs(d)
 
 
 # -- sim settings ----------------------------------------------------------------------
 class Threshold(_Strict):
-    value: float = Field(gt=0)
+    value: float = Field(gt=0, le=100000)
     source: str = Field(min_length=1, description="where the value comes from")
 
 
 class SimSettings(_Strict):
-    dt_s: float = Field(gt=0, description="BlueSky time step")
-    decision_interval_s: float = Field(gt=0, description="time between policy decisions")
+    dt_s: float = Field(gt=0, le=60, description="BlueSky time step")
+    decision_interval_s: float = Field(gt=0, le=600, description="time between policy decisions")
     nmac_horizontal_m: Threshold
     nmac_vertical_m: Threshold
-    time_cap_s: float = Field(gt=0, description="the episode ends here even if drones are still flying")
+    time_cap_s: float = Field(gt=0, le=86400, description="the episode ends here even if drones are still flying")
+    on_nmac: Literal["remove", "continue"] = Field(
+        "remove", description="remove: both drones of an NMAC leave the airspace at once (their flight ends, "
+                              "unsuccessful); continue: they fly on")
+    time_to_collision: Literal["closing_speed", "nmac_radius"] = Field(
+        "closing_speed", description="closing_speed: distance / closing speed (Appendix B); nmac_radius: time "
+                                     "until the distance falls to the NMAC horizontal threshold")
+    intruders: Literal["front", "converging"] = Field(
+        "front", description="front: drones converging on the ownship's next waypoint and closer to it "
+                             "(Appendix B), and any converging drone inside the NMAC radius; converging: "
+                             "every drone converging on the ownship's next waypoint, ahead or behind")
 
     @field_validator("decision_interval_s")
     @classmethod

@@ -110,6 +110,9 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
                 set_: Optional[list[str]] = Set,
                 threads: Optional[int] = typer.Option(None, help="torch CPU threads per process"),
                 snapshots: bool = typer.Option(True, help="Figure 3 snapshot per scenario and model"),
+                at: Optional[float] = typer.Option(None, "--at", min=0, max=86400,
+                                                   help="the snapshot's instant in seconds [default: the one "
+                                                        "with the most drones in the air]"),
                 out: Optional[Path] = typer.Option(None, help="output folder [default: the spec's "
                                                               "output_dir/closed_loop, else out/evaluate/closed_loop]")):
     """Table 3: per scenario, episodes with LLM agents among rule-based ones: NMACs/episode (All, L-L, L-R),
@@ -137,6 +140,23 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
                                   decoder=_pick(decoder, s.decoder if s else None, "score"), workers=n_workers,
                                   seed=_pick(seed, s.seed if s else None, 0), out=out, overrides=overrides,
                                   rest_rules=rest, fallback_manifest=fallback,
-                                  snapshots=snapshots and (s.snapshots if s else True), threads=n_threads,
+                                  snapshots=snapshots and (s.snapshots if s else True), snapshot_at=at,
+                                  threads=n_threads,
                                   progress=print_progress)
     typer.echo(report(result))
+
+
+@evaluate_app.command()
+@friendly
+def nmacs(source: Path = typer.Argument(..., help="a closed-loop output folder or a `toolkit simulate --out` JSON"),
+          plot: Optional[Path] = typer.Option(None, help="folder for one PNG per NMAC: both tracks over the last "
+                                                         "60 s, coloured by action")):
+    """NMAC forensics: NMACs by location class (merge, intersection, route leg, spawn, exit) and nearest
+    waypoint, by the rule that last decided each side, and one line per NMAC."""
+    from toolkit.evaluate.nmacs import load_nmacs, plot_encounters, report
+
+    events = load_nmacs(source)
+    typer.echo(report(events))
+    if plot:
+        for p in plot_encounters(events, plot):
+            typer.echo(f"wrote {p}")

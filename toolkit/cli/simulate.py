@@ -24,7 +24,10 @@ def simulate(scenario: Path = typer.Argument(..., help="scenario YAML, e.g. expe
                                                  help="fly the no-deconfliction baseline instead of rules"),
              set_: Optional[list[str]] = Set,
              param: Optional[list[str]] = typer.Option(None, "--param", help="rule parameter: name=value"),
-             plot: Optional[Path] = typer.Option(None, help="write a Figure 3-style PNG of the tracks"),
+             plot: Optional[Path] = typer.Option(None, help="write a Figure 3-style snapshot PNG"),
+             at: Optional[float] = typer.Option(None, "--at", min=0, max=86400,
+                                                help="the snapshot's instant in seconds [default: the one with "
+                                                     "the most drones in the air]"),
              scn: Optional[Path] = typer.Option(None, help="write a BlueSky .scn that replays the episode"),
              out: Optional[Path] = typer.Option(None, help="write the full result (outcomes, NMACs, tracks) as JSON")):
     """Simulate one episode. --set overrides scenario values (traffic.per_route=3, sim.dt_s=0.5,
@@ -41,7 +44,7 @@ def simulate(scenario: Path = typer.Argument(..., help="scenario YAML, e.g. expe
     typer.echo(report(result.summary()))
     if plot:
         from toolkit.sim.plot import plot_episode
-        plot_episode(result, scen, plot)
+        plot_episode(result, scen, plot, at_s=at)
     if scn:
         from toolkit.sim.scn import write_scn
         write_scn(result, scen, scn)

@@ -116,6 +116,7 @@ class Task:
     llm_agents: int
     rest_rules: str
     snapshot: str | None = None
+    snapshot_at: float | None = None   # the Figure 3 instant (s); None: the busiest one
     attempt: int = 1
 
 
@@ -228,13 +229,14 @@ def run_task(task: Task) -> dict[str, Any]:
         llm = {a for a, p in mapping.items() if p is chosen}
         result = run_episode(scenario, task.seed, mapping)
         record = {**base, **episode_metrics(result, llm)}
+        record["nmacs"] = nmac_records(result, llm)
         record["decisions"] = chosen.decisions
         record["policy_seconds"] = chosen.seconds
         record["invalid"] = inner.counters.invalid if hasattr(inner, "counters") else 0
         record["wall_s"] = time.perf_counter() - t0
         if task.snapshot:
             try:   # a figure that fails to draw must not fail (and re-fly) the episode
-                snapshot(result, scenario, llm, plan.label, task.snapshot)
+                snapshot(result, scenario, llm, plan.label, task.snapshot, task.episode, record, task.snapshot_at)
             except Exception as exc:  # noqa: BLE001
                 record["snapshot_error"] = f"{type(exc).__name__}: {exc}"
         return record
@@ -259,15 +261,26 @@ def episode_metrics(result, llm: set[str]) -> dict[str, Any]:
             "sim_time_s": result.sim_time_s, "ended_by": result.ended_by}
 
 
-def snapshot(result, scenario, llm: set[str], label: str, path) -> None:
-    """Figure 3: the episode's tracks coloured by policy, drawn by toolkit.sim.plot: the
-    rule-based agents green, the LLM agents pink (on top), as in the paper's figure."""
-    from toolkit.sim.plot import plot_episode
+def nmac_records(result, llm: set[str]) -> list[dict[str, Any]]:
+    """Every NMAC of the episode with its forensics, each side labelled LLM or rule-based."""
+    return [{**e.to_dict(), "seats": ["llm" if a in llm else "rule" for a in e.agents]} for e in result.nmacs]
+
+
+def snapshot(result, scenario, llm: set[str], label: str, path, episode: int, metrics: dict,
+             at_s: float | None = None) -> float:
+    """Figure 3: the traffic at one instant (toolkit.sim.plot), rule-based agents green, LLM agents
+    pink, the title naming the scenario and the episode and the episode's NMACs as Table 3 counts
+    them (All = L-L + L-R; R-R apart). Returns the instant."""
+    from toolkit.sim.plot import busiest_instant, plot_episode
 
     llm_name, rest_name = f"LLM agents ({label})", f"{REST_NAME} agents"
-    outcomes = {a: replace(o, policy=llm_name if a in llm else rest_name) for a, o in result.outcomes.items()}
-    tracks = {a: t for a, t in sorted(result.trajectories.items(), key=lambda kv: kv[0] in llm)}  # LLM on top
-    plot_episode(replace(result, outcomes=outcomes, trajectories=tracks), scenario, path, order=[rest_name, llm_name])
+    group = {a: llm_name if a in llm else rest_name for a in result.outcomes}
+    at = busiest_instant(result) if at_s is None else float(at_s)
+    title = (f"Scenario {scenario.name}, episode {episode}, t = {at:.0f} s: NMACs in the episode "
+             f"All {metrics['nmac_all']} (L-L {metrics['nmac_ll']}, L-R {metrics['nmac_lr']}), "
+             f"R-R {metrics['nmac_rr']}")
+    plot_episode(result, scenario, path, order=[rest_name, llm_name], at_s=at, group=group, title=title)
+    return at
 
 
 # -- running many, with retries ------------------------------------------------------------
@@ -387,7 +400,7 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
                          llm_agents: int = 10, decoder: str = "score", workers: int = 1, seed: int = 0,
                          out: Path | None = None, overrides: dict[str, Any] | None = None,
                          rest_rules: Path = DEFAULT_RULES, fallback_manifest: dict | None = None,
-                         snapshots: bool = True, threads: int | None = None, dtype: str = "auto",
+                         snapshots: bool = True, snapshot_at: float | None = None, threads: int | None = None, dtype: str = "auto",
                          batch_size: int = 64, retries: int = 1, progress: Callable[[dict], None] | None = None,
                          worker: Callable[[Task], dict] = run_task) -> ClosedLoopResult:
     check_inputs(models, scenarios, overrides or {}, episodes, llm_agents, seed, fallback_manifest, decoder)
@@ -397,7 +410,8 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
         out.mkdir(parents=True, exist_ok=True)
     ov = tuple(sorted((overrides or {}).items()))
     tasks = [Task(k, name, str(path), ov, e, episode_seed(seed, e), llm_agents, str(rest_rules),
-                  str(out / f"snapshot_{name}_{_safe(plans[k].label)}.png") if snapshots and out and e == 0 else None)
+                  str(out / f"snapshot_{name}_{_safe(plans[k].label)}.png") if snapshots and out and e == 0 else None,
+                  snapshot_at)
              for k in range(len(plans)) for name, path in scenarios.items() for e in range(episodes)]
     t0 = time.perf_counter()
     records = run_all(tasks, worker, workers, retries, init=_init_worker, initargs=(plans, threads), progress=progress)

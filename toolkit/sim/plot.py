@@ -1,4 +1,11 @@
-"""Figure 3-style plot of an episode: routes, waypoints, drone tracks coloured by policy, NMACs."""
+"""Figure 3 of the paper: a traffic snapshot at one instant.
+
+Drones flying at the instant are markers with a short trail (their last TRAIL_S seconds),
+coloured by group (Figure 3: LLM agents pink, rule-based agents green; other policies follow
+tab10), on the airspace's routes and labelled waypoints, in km east/north of the airspace's
+centre. NMACs that happened up to the instant are red crosses. The default instant is the
+one with the most drones in the air (the first such), so a snapshot shows the traffic.
+"""
 
 from __future__ import annotations
 
@@ -7,55 +14,85 @@ import math
 from toolkit.sim.episode import EpisodeResult
 from toolkit.spec.scenario import Scenario
 
-# Figure 3 colours rule-based agents green and LLM agents pink; further policies follow tab10.
 PALETTE = ["#2ca02c", "#e377c2", "#1f77b4", "#ff7f0e", "#9467bd", "#8c564b"]
 MARKERS = {"Route": "o", "Merge": "s", "Intersection": "D"}
+TRAIL_S = 30.0
+DEG_M = 6371000.0 * math.pi / 180.0
 
 
-def plot_episode(result: EpisodeResult, scenario: Scenario, path, order: list[str] | None = None) -> None:
-    """Save the plot to `path`; policies take PALETTE's colours in `order` (default: sorted names)."""
+def busiest_instant(result: EpisodeResult) -> float:
+    """The first sample time with the most drones in the air."""
+    count: dict[float, int] = {}
+    for track in result.trajectories.values():
+        for s in track:
+            count[s[0]] = count.get(s[0], 0) + 1
+    return min(count, key=lambda t: (-count[t], t)) if count else 0.0
+
+
+def plot_episode(result: EpisodeResult, scenario: Scenario, path, order: list[str] | None = None,
+                 at_s: float | None = None, group: dict[str, str] | None = None, title: str | None = None) -> float:
+    """Save the snapshot to `path`; returns its instant. `group`: agent -> legend group (default:
+    its policy); groups take PALETTE's colours in `order` (then sorted names)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     airspace = scenario.airspace
+    lat0 = sum(w.lat for w in airspace.waypoints.values()) / len(airspace.waypoints)
+    lon0 = sum(w.lon for w in airspace.waypoints.values()) / len(airspace.waypoints)
+    cos0 = math.cos(math.radians(lat0))
+
+    def km(lat, lon):
+        return (lon - lon0) * DEG_M * cos0 / 1000, (lat - lat0) * DEG_M / 1000
+
+    at = busiest_instant(result) if at_s is None else float(at_s)
+    group = group or {a: o.policy for a, o in result.outcomes.items()}
     fig, ax = plt.subplots(figsize=(8, 8))
     active_routes = {p.route_id for p in result.plans}
     for rid, chain in airspace.routes.items():
-        pts = [airspace.waypoints[w] for w in chain]
+        xy = [km(airspace.waypoints[w].lat, airspace.waypoints[w].lon) for w in chain]
         on = rid in active_routes
-        ax.plot([p.lon for p in pts], [p.lat for p in pts], color="0.55" if on else "0.85",
-                lw=6 if on else 3, alpha=0.5, zorder=1, solid_capstyle="round")
-        ax.annotate(rid, (pts[0].lon, pts[0].lat), textcoords="offset points", xytext=(-12, 8),
-                    fontsize=8, color="0.3" if on else "0.7")
+        ax.plot([p[0] for p in xy], [p[1] for p in xy], color="0.6" if on else "0.88", lw=5 if on else 2,
+                alpha=0.6, zorder=1, solid_capstyle="round")
+        ax.annotate(rid if on else f"{rid} (idle)", xy[0], textcoords="offset points", xytext=(-14, 8),
+                    fontsize=9, color="0.2" if on else "0.65", weight="bold" if on else "normal")
     for wid, w in airspace.waypoints.items():
-        ax.scatter(w.lon, w.lat, marker=MARKERS[w.type], s=50, color="k", zorder=3)
-        ax.annotate(wid, (w.lon, w.lat), textcoords="offset points", xytext=(6, -12), fontsize=8)
-    present = {o.policy for o in result.outcomes.values()}
-    names = [n for n in order or [] if n in present] + sorted(present - set(order or []))
+        x, y = km(w.lat, w.lon)
+        ax.scatter(x, y, marker=MARKERS[w.type], s=45, color="k", zorder=3)
+        ax.annotate(wid, (x, y), textcoords="offset points", xytext=(6, -12), fontsize=8)
+    names = [n for n in order or [] if n in set(group.values())] + sorted(set(group.values()) - set(order or []))
     colour = {n: PALETTE[i % len(PALETTE)] for i, n in enumerate(names)}
-    for agent, track in result.trajectories.items():
-        pol = result.outcomes[agent].policy
-        ax.plot([s[2] for s in track], [s[1] for s in track], color=colour[pol], lw=1.2, alpha=0.8, zorder=2)
+    flying = {n: 0 for n in names}
+    for agent, track in sorted(result.trajectories.items(), key=lambda kv: names.index(group[kv[0]])):
+        trail = [s for s in track if at - TRAIL_S - 1e-9 <= s[0] <= at + 1e-9]
+        if not trail or track[-1][0] < at - 1e-9:
+            continue                     # not in the air at the instant
+        pts = [km(s[1], s[2]) for s in trail]
+        c = colour[group[agent]]
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], color=c, lw=1.5, alpha=0.7, zorder=4)
+        ax.scatter([pts[-1][0]], [pts[-1][1]], color=c, s=36, edgecolor="k", linewidth=0.5, zorder=5)
+        flying[group[agent]] += 1
     for name in names:
-        ax.plot([], [], color=colour[name], label=f"{name} ({sum(o.policy == name for o in result.outcomes.values())})")
-    if result.nmacs:
-        where = [_position(result, e.agents[0], e.time_s) for e in result.nmacs]
-        ax.scatter([p[1] for p in where], [p[0] for p in where], marker="x", color="red", s=40, zorder=4,
-                   label=f"NMAC ({len(result.nmacs)})")
+        ax.scatter([], [], color=colour[name], edgecolor="k", linewidth=0.5, s=36,
+                   label=f"{name}: {flying[name]} flying")
+    so_far = [e for e in result.nmacs if e.time_s <= at + 1e-9]
+    if so_far:
+        where = [km(*_position(result, e.agents[0], e.time_s)) for e in so_far]
+        ax.scatter([p[0] for p in where], [p[1] for p in where], marker="x", color="red", s=50, zorder=6,
+                   label=f"NMACs so far ({len(so_far)})")
     for wtype, marker in MARKERS.items():
         ax.scatter([], [], marker=marker, color="k", label=f"{wtype} waypoint")
-    mid_lat = sum(w.lat for w in airspace.waypoints.values()) / len(airspace.waypoints)
-    ax.set_aspect(1 / math.cos(math.radians(mid_lat)))
-    ax.set_xlabel("longitude (deg)")
-    ax.set_ylabel("latitude (deg)")
-    ax.set_title(f"{scenario.name}, seed {result.seed}: {len(result.outcomes)} drones, "
-                 f"{len(result.nmacs)} NMACs, {result.sim_time_s:.0f} s")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (km)")
+    ax.set_ylabel("north (km)")
+    ax.set_title(title or f"Scenario {scenario.name}, seed {result.seed}: t = {at:.0f} s, "
+                          f"{len(result.nmacs)} NMACs in the episode", fontsize=10)
+    ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
+    return at
 
 
 def _position(result: EpisodeResult, agent: str, t: float) -> tuple[float, float]:

@@ -47,7 +47,7 @@ def test_route_through_undefined_waypoint_names_airspace_file_and_field(tmp_path
     scen = _copy_shipped(tmp_path)
     airspace = tmp_path / "frisco_airspace.yaml"
     text = airspace.read_text()
-    airspace.write_text(text.replace("R2: [WP2, WP5, WP6, WP7]", "R2: [WP2, WP5, WP66, WP7]"))
+    airspace.write_text(text.replace("R2: [WP2, WP4, WP5, WP6]", "R2: [WP2, WP4, WP66, WP6]"))
     err = _error(scen)
     line = next(n for n, t in enumerate(airspace.read_text().splitlines(), 1) if "WP66" in t)
     assert (err.file, err.line, err.field) == (str(airspace), line, "routes.R2[2]")

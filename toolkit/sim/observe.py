@@ -96,9 +96,10 @@ class ObservationBuilder:
         north = (s.lat[None, :] - s.lat[:, None]) * DEG_M
         return east, north, s.gs_east[None, :] - s.gs_east[:, None], s.gs_north[None, :] - s.gs_north[:, None]
 
-    def time_to_close(self, s: FleetState, dist: np.ndarray) -> np.ndarray:
+    @staticmethod
+    def time_to_close(s: FleetState, dist: np.ndarray) -> np.ndarray:
         """(n, n) distance / closing speed (Appendix B), NaN where the two are not closing."""
-        east, north, ve, vn = self.relative(s)
+        east, north, ve, vn = ObservationBuilder.relative(s)
         with np.errstate(invalid="ignore", divide="ignore"):
             closing = -(east * ve + north * vn) / np.hypot(east, north)
             return np.where(closing > 0, dist / closing, np.nan)

@@ -70,7 +70,7 @@ def test_spec_is_complete_and_every_rule_reachable(shipped):
     assert check(engine).findings == []
     assert {c.rule_id for c in result.cells} == set(engine.rule_ids)
     assert {c.override_id for c in result.cells} == {None, "speed_limit"}
-    assert len({c.truth for c in result.cells}) == len(result.cells) == 880
+    assert len({c.truth for c in result.cells}) == len(result.cells) == 1744   # Appendix A order with the joint tie-break (issue 14)
 
 
 def test_every_cell_fires_the_expected_rule_in_both_engines(shipped):

@@ -7,12 +7,14 @@ decides on it, the prompt templates describe it, and datasets store it verbatim.
 from __future__ import annotations
 
 import json
-from typing import Literal, Optional
+from typing import Literal, Optional, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field
 
 Action = Literal["accelerate", "hold", "decelerate"]
 ACTIONS: tuple[str, ...] = ("accelerate", "hold", "decelerate")
+ConfigId = Literal["X", "Y"]  # Table 1's kinematic configurations (experiments/scenarios/agents.yaml)
+WaypointType = Literal["Route", "Merge", "Intersection"]  # the airspace's waypoint roles
 
 
 class _Strict(BaseModel):
@@ -22,7 +24,7 @@ class _Strict(BaseModel):
 class Aircraft(_Strict):
     id: str
     type: str = Field(description="aircraft model name, e.g. 'Amazon Prime Air - MK30 Model'")
-    config: Literal["X", "Y"] = Field(description="kinematic configuration (Table 1): X strong, Y weak")
+    config: ConfigId = Field(description="kinematic configuration (Table 1): X strong, Y weak")
     lat: float
     lon: float
     alt_m: float
@@ -30,7 +32,7 @@ class Aircraft(_Strict):
     speed_mps: float
     route_id: str
     next_wpt_id: str
-    next_wpt_type: str = Field(description="waypoint role, e.g. Merge, Intersection, Route")
+    next_wpt_type: WaypointType = Field(description="waypoint role: Route, Merge or Intersection")
     dist_to_next_wpt_m: float = Field(ge=0)
     last_action: Action = "hold"
 
@@ -59,6 +61,18 @@ class Observation(_Strict):
 
 OWNSHIP_FIELDS = tuple(Ownship.model_fields)
 INTRUDER_FIELDS = tuple(Intruder.model_fields)
+
+
+def _domains(model) -> dict[str, tuple[str, ...]]:
+    return {name: get_args(info.annotation) for name, info in model.model_fields.items()
+            if get_origin(info.annotation) is Literal}
+
+
+# The string fields with a finite declared domain (field -> allowed values), the same for the
+# ownship and an intruder: what a rule condition may compare them with (checked at load), and
+# the domain the static analysis ranges over. Other string fields (ids, type names) are free.
+STRING_DOMAINS: dict[str, tuple[str, ...]] = _domains(Ownship)
+assert STRING_DOMAINS == _domains(Intruder) and set(STRING_DOMAINS) == {"config", "next_wpt_type", "last_action"}
 
 
 def json_schema() -> str:

@@ -17,13 +17,13 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Optional
+from typing import Any, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
+from toolkit.spec.observation import ConfigId, WaypointType  # the Observation schema's domains
 from toolkit.spec.source import Source, SpecError, apply_overrides, read_yaml, validate
 
-ConfigId = Literal["X", "Y"]  # the Observation schema's configurations
 FT = 0.3048
 
 
@@ -87,7 +87,7 @@ class AgentsFile(_Strict):
 
 # -- airspace --------------------------------------------------------------------------
 class Waypoint(_Strict):
-    type: Literal["Route", "Merge", "Intersection"]
+    type: WaypointType
     lat: float = Field(ge=-90, le=90)
     lon: float = Field(ge=-180, le=180)
     description: str = ""

@@ -56,7 +56,7 @@ def test_kernel_matches_scalar_on_every_construct(tmp_path):
 
     from hypothesis import HealthCheck
 
-    from toolkit.rules.codegen import batch_inputs
+    from toolkit.rules.codegen import batch_inputs, truth_values
 
     path = tmp_path / "corners.yaml"
     path.write_text(KERNEL_SPEC)
@@ -71,10 +71,11 @@ def test_kernel_matches_scalar_on_every_construct(tmp_path):
         for k, o in enumerate(batch):  # let the override see a repeated action sometimes
             o.ownship.last_action = ["accelerate", "decelerate", "hold"][k % 3]
         assert engine.decide_batch(batch) == [engine.decide(o) for o in batch]
-        F, _ = engine.evaluate(*batch_inputs(batch, engine.fields))
+        F = truth_values(engine.evaluate(*batch_inputs(batch, engine.fields))[0])
         for r, o in enumerate(batch):
             for name, value in engine.features(o).items():
-                got = F[name][r].item()
+                got = F[name][r].item()  # a condition: 1.0, 0.0 or NaN (missing: None in the scalar path)
+                value = math.nan if value is None else value
                 assert got == value or (math.isnan(got) and math.isnan(value)), (name, got, value)
 
     check()

@@ -1,14 +1,15 @@
 """Compile checked condition trees to Python source, scalar and numpy-batched.
 
 Scalar: `O` ownship dict, `I` tuple of intruder dicts (missing slots are MISSING), `P`
-parameters, `F` features, `X` extras; one lambda per expression. Batch: the same names
-bound to numpy arrays, O[f] of shape (n,), I[f] and the presence mask M slot-major, shape
-(2, n); one straight-line kernel per table (features + rules, or the overrides).
+parameters, `F` features, `X` extras; one generated function per expression. Batch: the
+same names bound to numpy arrays, O[f] of shape (n,), I[f] and the presence mask M
+slot-major, shape (2, n); one straight-line kernel per table (features + rules, or the
+overrides).
 
-Missing values (an absent intruder slot, a null time to collision) are NaN: every
-comparison with NaN is false in both flavours, so the two agree by construction. Only
-trees that toolkit.spec.expr checked reach `compile`, so this is not `eval` of arbitrary
-Python.
+Both follow the language's three-valued logic (README, "The condition language"): a
+missing number is NaN, a missing condition is None in the scalar path and "neither true
+nor false" in the batch path, which carries each condition as two masks. Only trees that
+toolkit.spec.expr checked reach `compile`, so this is not `eval` of arbitrary Python.
 """
 
 from __future__ import annotations
@@ -35,19 +36,73 @@ def coin_value(seed: int, a: str, b: str) -> bool:
     return bool(bit) == (a == lo) if a != b else False
 
 
-MISSING = {f: (False if t == BOOL else "" if t == STR else math.nan) for f, t in INTRUDER_TYPES.items()}
+MISSING = {f: (math.nan if t == NUM else None) for f, t in INTRUDER_TYPES.items()}
+"""An absent intruder slot in the scalar path: NaN numbers, None strings and booleans. The
+batch columns of an absent slot hold NaN, False and None (see batch_inputs); the presence
+mask M, not the fill, is what makes them missing."""
 
 
 def _div(a, b):
-    try:
-        return a / b
-    except ZeroDivisionError:
-        return math.nan if a == 0 or a != a else math.copysign(math.inf, a) * math.copysign(1, b)
+    """Division with the language's semantics: by zero (or a missing operand) is missing."""
+    return math.nan if b == 0 else a / b
+
+
+def _min(*values):
+    """min skipping missing operands, as SQL's MIN (and numpy's fmin): missing only if all are."""
+    present = [v for v in values if v == v]
+    return min(present) if present else math.nan
+
+
+def _max(*values):
+    present = [v for v in values if v == v]
+    return max(present) if present else math.nan
+
+
+def always_known(node: ast.AST, loop: str | None = None) -> bool:
+    """Whether a checked expression can never be missing, whatever the observation: what lets
+    both code generators drop a missing-value test. Conservative: arithmetic may overflow
+    into NaN (inf - inf) and an input number may be NaN, so only constants, parameters and
+    `len` are known numbers; strings and booleans are known unless read from a fixed
+    intruder slot; features count as maybe missing."""
+    if isinstance(node, ast.Constant):
+        return True
+    if isinstance(node, ast.Name):
+        return node.id in ("true", "false", "intruders") or getattr(node, "_kind", None) in ("P", "X") \
+            or node.id == loop
+    if isinstance(node, ast.Attribute):
+        base = node.value
+        if node._type == NUM:  # type: ignore[attr-defined]
+            return False
+        return isinstance(base, ast.Name) and base.id in ("ownship", loop)
+    if isinstance(node, ast.Call):
+        fn = node.func.id  # type: ignore[attr-defined]
+        if fn in ("len", "known"):
+            return True
+        if fn in ("any", "all"):
+            gen = node.args[0]  # type: ignore[attr-defined]
+            var = gen.generators[0].target.id
+            return all(always_known(c, var) for c in [*gen.generators[0].ifs, gen.elt])
+        return fn == "coin" and all(always_known(a, loop) for a in node.args)
+    if isinstance(node, (ast.Compare, ast.BoolOp, ast.IfExp)) or \
+            isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
+        return all(always_known(c, loop) for c in ast.iter_child_nodes(node) if isinstance(c, ast.expr))
+    return False  # arithmetic, min, max, abs
+
+
+def arith_chain(node: ast.BinOp) -> tuple[ast.AST, list[tuple[ast.operator, ast.AST]]]:
+    """The left spine of `a + b - c * d ...` as (a, [(op, operand), ...]), in evaluation order,
+    without recursion: a 300-term sum is one chain, not 300 nested levels."""
+    ops = []
+    while isinstance(node, ast.BinOp):
+        ops.append((node.op, node.right))
+        node = node.left
+    return node, ops[::-1]
 
 
 class _Leaves:
     """Constants, names and observation fields, which both flavours read the same way but for
-    where an intruder's field lives (`loop_field`, `slot_field`) and what a name means (`name`)."""
+    where an intruder's field lives (`loop_field`, `slot_field`) and what a name means (`name`).
+    Numbers are floats (an integer literal too), so both flavours compute in IEEE doubles."""
 
     loop_field = "_I[{attr!r}]"
     slot_field = "I[{k}][{attr!r}]"
@@ -57,7 +112,8 @@ class _Leaves:
 
     def leaf(self, node: ast.AST, loop: str | None) -> str | None:
         if isinstance(node, ast.Constant):
-            return repr(node.value)
+            v = node.value
+            return repr(v) if isinstance(v, (bool, str)) else repr(float(v))
         if isinstance(node, ast.Name):
             return str(node.id == "true") if node.id in ("true", "false") else self.name(node, loop)
         if isinstance(node, ast.Attribute):
@@ -69,49 +125,127 @@ class _Leaves:
         return None
 
 
-class _Gen(_Leaves):
-    """One observation: a Python expression over plain dicts and floats."""
+class _Scalar(_Leaves):
+    """One observation: the statements of a Python function over plain dicts and floats, in
+    three-valued logic (a missing boolean is None, a missing number NaN, a missing string
+    None). Every intermediate value goes into a local, and `and`/`or` chains, comparison
+    chains and arithmetic chains become flat sequences of statements, so neither the length
+    of a chain nor the size of an expression nests the generated code (compile time grows
+    linearly, and no parser limit on nested parentheses is met); only the spec's own nesting
+    nests `if` blocks, and expr.MAX_DEPTH bounds it. `and`/`or` and the loops stop early
+    where the result is decided, as Python does."""
+
+    def __init__(self):
+        self.lines: list[str] = []
+        self.depth, self.count = 1, 0
+
+    def put(self, line: str) -> None:
+        self.lines.append("    " * self.depth + line)
+
+    def tmp(self, value: str | None = None) -> str:
+        self.count += 1
+        name = f"_v{self.count}"
+        if value is not None:
+            self.put(f"{name} = {value}")
+        return name
 
     def name(self, node: ast.Name, loop: str | None) -> str:
         return "_I" if node.id == loop else "I" if node.id == "intruders" else super().name(node, loop)
 
     def __call__(self, node: ast.AST, loop: str | None = None) -> str:
-        g = self
+        """Statements computing `node`; returns a name or a leaf holding its value."""
         if (leaf := self.leaf(node, loop)) is not None:
             return leaf
         if isinstance(node, ast.BoolOp):
-            op = " and " if isinstance(node.op, ast.And) else " or "
-            return "(" + op.join(g(v, loop) for v in node.values) + ")"
+            return self.kleene([lambda v=v: self(v, loop) for v in node.values], isinstance(node.op, ast.And))
         if isinstance(node, ast.UnaryOp):
+            v = self(node.operand, loop)
             if isinstance(node.op, ast.Not):
-                return f"(not {g(node.operand, loop)})"
-            return f"({'-' if isinstance(node.op, ast.USub) else '+'}{g(node.operand, loop)})"
+                return self.tmp(f"None if {v} is None else not {v}")
+            return self.tmp(f"-{v}" if isinstance(node.op, ast.USub) else f"+{v}")
         if isinstance(node, ast.BinOp):
-            if isinstance(node.op, ast.Div):
-                return f"_div({g(node.left, loop)}, {g(node.right, loop)})"
-            return f"({g(node.left, loop)} {ARITH[type(node.op)]} {g(node.right, loop)})"
+            first, chain = arith_chain(node)
+            acc = self(first, loop)
+            for op, right in chain:
+                r = self(right, loop)
+                acc = self.tmp(f"_div({acc}, {r})" if isinstance(op, ast.Div) else f"{acc} {ARITH[type(op)]} {r}")
+            return acc
         if isinstance(node, ast.Compare):
-            parts, left = [], node.left
-            for op, right in zip(node.ops, node.comparators):
-                parts.append(f"({g(left, loop)} {CMP[type(op)]} {g(right, loop)})")
-                left = right
-            return "(" + " and ".join(parts) + ")"
+            operands = [node.left, *node.comparators]
+            values = [self(operands[0], loop)]
+
+            def part(k):
+                values.append(self(operands[k + 1], loop))
+                return self.compare(operands[k], node.ops[k], operands[k + 1], values[k], values[k + 1], loop)
+            return self.kleene([lambda k=k: part(k) for k in range(len(node.ops))], True)
         if isinstance(node, ast.IfExp):
-            return f"({g(node.body, loop)} if {g(node.test, loop)} else {g(node.orelse, loop)})"
+            c, out = self(node.test, loop), self.tmp()
+            missing = "_nan" if node._type == NUM else "None"  # type: ignore[attr-defined]
+            for head, branch in ((f"if {c} is True:", node.body), (f"elif {c} is False:", node.orelse)):
+                if head.startswith("elif") and always_known(node.test, loop):
+                    head = "else:"
+                self.put(head)
+                self.depth += 1
+                self.put(f"{out} = {self(branch, loop)}")
+                self.depth -= 1
+            if not always_known(node.test, loop):
+                self.put(f"else: {out} = {missing}")
+            return out
         if isinstance(node, ast.Call):
-            fn = node.func.id
-            if fn in ("any", "all"):
-                gen = node.args[0]
-                var = gen.generators[0].target.id
-                ifs = "".join(f" if {g(c, var)}" for c in gen.generators[0].ifs)
-                return f"{fn}({g(gen.elt, var)} for _I in I if _I is not MISSING{ifs})"
-            if fn == "len":
-                return "sum(1 for _I in I if _I is not MISSING)"
-            args = [g(a, loop) for a in node.args]
-            if fn == "known":
-                return f"({args[0]} == {args[0]})"
-            return f"{'_coin' if fn == 'coin' else fn}({', '.join(args)})"
+            return self.call(node, loop)
         raise ExprError("internal: unexpected node", ast.unparse(node))
+
+    def kleene(self, operands, conj: bool) -> str:
+        """Kleene `and` (conj) or `or` of thunks that emit an operand and return its value;
+        an operand is computed only while the result is undecided."""
+        stop, keep = ("False", "True") if conj else ("True", "False")
+        if len(operands) == 1:
+            return operands[0]()
+        acc = self.tmp(operands[0]())
+        for operand in operands[1:]:
+            self.put(f"if {acc} is not {stop}:")
+            self.depth += 1
+            v = operand()
+            self.put(f"if {v} is not {keep}: {acc} = {v}")
+            self.depth -= 1
+        return acc
+
+    def compare(self, left, op, right, a: str, b: str, loop) -> str:
+        """`a op b`: missing if an operand is (NaN for numbers, None otherwise)."""
+        test = " or ".join(f"{v} != {v}" if left._type == NUM else f"{v} is None"  # type: ignore[attr-defined]
+                           for v, n in ((a, left), (b, right)) if not always_known(n, loop))
+        value = f"{a} {CMP[type(op)]} {b}"
+        return self.tmp(f"None if {test} else {value}" if test else value)
+
+    def call(self, node: ast.Call, loop) -> str:
+        fn = node.func.id  # type: ignore[attr-defined]
+        if fn in ("any", "all"):
+            gen = node.args[0]
+            var = gen.generators[0].target.id
+            decided = "True" if fn == "any" else "False"
+            acc = self.tmp("False" if fn == "any" else "True")
+            self.put("for _I in I:")
+            self.depth += 1
+            self.put("if _I is MISSING: continue")
+            for c in gen.generators[0].ifs:  # an intruder counts only where the `if` is true
+                self.put(f"if {self(c, var)} is not True: continue")
+            e = self(gen.elt, var)
+            self.put(f"if {e} is {decided}:")
+            self.put(f"    {acc} = {decided}")
+            self.put("    break")
+            self.put(f"if {e} is None: {acc} = None")
+            self.depth -= 1
+            return acc
+        if fn == "len":
+            return self.tmp(f"float({' + '.join(f'(I[{k}] is not MISSING)' for k in range(MAX_INTRUDERS))})")
+        args = [self(a, loop) for a in node.args]
+        if fn == "known":
+            return self.tmp(f"{args[0]} == {args[0]}")
+        if fn == "coin":
+            test = " or ".join(f"{v} is None" for v, n in zip(args, node.args) if not always_known(n, loop))
+            value = f"_coin({args[0]}, {args[1]})"
+            return self.tmp(f"None if {test} else {value}" if test else value)
+        return self.tmp(f"{'_' + fn if fn != 'abs' else fn}({', '.join(args)})")
 
 
 def _has_coin(node: ast.AST) -> bool:
@@ -120,6 +254,13 @@ def _has_coin(node: ast.AST) -> bool:
 
 class _Kernel(_Leaves):
     """Many observations: one straight-line numpy function for a whole table of expressions.
+
+    A condition is two masks, where it is true (`t`) and where it is false (`f`); where
+    neither holds it is missing. Comparisons of NaN (a missing number) are false in IEEE
+    arithmetic, so `a < b` is true where `a < b` and false where `a >= b`, with no test for
+    missing values at all; `not` swaps the two masks; Kleene `and` is (t1 & t2, f1 | f2).
+    Each mask is generated only when something asks for it (a rule needs only `t`; `not
+    near` needs the `f` of `near`).
 
     Every distinct subexpression is computed once (value numbering on the generated source),
     so an atom shared by several features, or a feature shared by several rules, costs one
@@ -133,7 +274,7 @@ class _Kernel(_Leaves):
     def __init__(self):
         self.lines: list[str] = []
         self.memo: dict[str, str] = {}
-        self.features: dict[str, str] = {}  # feature name -> its temporary
+        self.features: dict[str, ast.AST] = {}  # feature name -> its tree, computed in the kernel
         self.where = "None"  # the rows an enclosing `and` still needs (for the coin)
 
     def emit(self, src: str) -> str:
@@ -143,73 +284,162 @@ class _Kernel(_Leaves):
             self.lines.append(f"{name} = {src}")
         return name
 
-    def name(self, node: ast.Name, loop: str | None) -> str:
-        if node._kind == "F" and node.id in self.features:  # type: ignore[attr-defined]
-            return self.features[node.id]
-        return super().name(node, loop)
+    def _fold(self, op: str, parts: list[str]) -> str:
+        acc = parts[0]
+        for p in parts[1:]:
+            acc = self.emit(f"({acc} {op} {p})")
+        return acc
 
-    def __call__(self, node: ast.AST, loop: str | None = None) -> str:
-        g = self
+    def feature(self, name: str, gen: Callable[[ast.AST], str]) -> str:
+        """A feature's column, for every row (not only those an enclosing `and` leaves open),
+        so that every rule shares one computation and the exported value is complete."""
+        outer, self.where = self.where, "None"
+        try:
+            return gen(self.features[name])
+        finally:
+            self.where = outer
+
+    # -- numbers and strings -------------------------------------------------------------
+    def num(self, node: ast.AST, loop: str | None = None) -> str:
+        """A float array, NaN where missing."""
+        if isinstance(node, ast.Name) and getattr(node, "_kind", None) == "F" and node.id in self.features:
+            return self.feature(node.id, self.num)
         if (leaf := self.leaf(node, loop)) is not None:
             return leaf
-        if isinstance(node, ast.BoolOp) and isinstance(node.op, ast.And):
+        if isinstance(node, ast.UnaryOp):
+            return self.emit(f"({'-' if isinstance(node.op, ast.USub) else '+'}{self.num(node.operand, loop)})")
+        if isinstance(node, ast.BinOp):
+            first, chain = arith_chain(node)
+            acc = self.num(first, loop)
+            for op, right in chain:
+                r = self.num(right, loop)
+                acc = self.emit(f"({acc} / _np.where({r} == 0, _np.nan, {r}))" if isinstance(op, ast.Div)
+                                else f"({acc} {ARITH[type(op)]} {r})")
+            return acc
+        if isinstance(node, ast.IfExp):
+            body, orelse = self.num(node.body, loop), self.num(node.orelse, loop)
+            if always_known(node.test, loop):
+                return self.emit(f"_np.where({self.t(node.test, loop)}, {body}, {orelse})")
+            return self.emit(f"_np.where({self.t(node.test, loop)}, {body}, "
+                             f"_np.where({self.f(node.test, loop)}, {orelse}, _np.nan))")
+        fn = node.func.id  # type: ignore[attr-defined]
+        if fn == "len":
+            return self.emit("M.sum(axis=0, dtype=_np.float64)")
+        args = [self.num(a, loop) for a in node.args]  # type: ignore[attr-defined]
+        if fn == "abs":
+            return self.emit(f"_np.abs({args[0]})")
+        npfn = {"min": "_np.fmin", "max": "_np.fmax"}[fn]  # skip NaN operands, as SQL's MIN/MAX
+        acc = args[0]
+        for a in args[1:]:
+            acc = self.emit(f"{npfn}({acc}, {a})")
+        return acc
+
+    def string(self, node: ast.AST, loop: str | None) -> tuple[str, str | None]:
+        """A string column and the mask where it is present (None: everywhere)."""
+        value = self.leaf(node, loop)
+        assert value is not None
+        if isinstance(node, ast.Attribute) and not always_known(node, loop):
+            return value, f"M[{node.value.slice.value}]"  # type: ignore[attr-defined]
+        return value, None
+
+    # -- conditions ------------------------------------------------------------------------
+    def t(self, node: ast.AST, loop: str | None = None) -> str:
+        """The mask where the condition is true."""
+        return self.truth(node, loop, True)
+
+    def f(self, node: ast.AST, loop: str | None = None) -> str:
+        """The mask where the condition is false."""
+        return self.truth(node, loop, False)
+
+    def truth(self, node: ast.AST, loop: str | None, pol: bool) -> str:
+        if isinstance(node, ast.Constant) or isinstance(node, ast.Name) and node.id in ("true", "false"):
+            value = node.value if isinstance(node, ast.Constant) else node.id == "true"
+            return str(bool(value) == pol)
+        if isinstance(node, ast.Name):
+            if node._kind == "F" and node.id in self.features:  # type: ignore[attr-defined]
+                return self.feature(node.id, lambda tree: self.truth(tree, None, pol))
+            return f"{self.name(node, loop)}[{0 if pol else 1}]"  # a feature computed before: (t, f)
+        if isinstance(node, ast.Attribute):
+            v = self.leaf(node, loop)
+            mask = None if always_known(node, loop) else f"M[{node.value.slice.value}]"  # type: ignore
+            v = v if pol else self.emit(f"_np.logical_not({v})")
+            return v if mask is None else self.emit(f"({v} & {mask})")
+        if isinstance(node, ast.UnaryOp):  # not
+            return self.truth(node.operand, loop, not pol)
+        if isinstance(node, ast.BoolOp):
+            conj = isinstance(node.op, ast.And) == pol  # t of `and`, f of `or`: every operand
+            if not conj:
+                return self._fold("|", [self.truth(v, loop, pol) for v in node.values])
             # pure operands first, so a coin runs only on the rows they leave open
             values = sorted(node.values, key=_has_coin)
-            acc = g(values[0], loop)
+            acc = self.truth(values[0], loop, pol)
             for v in values[1:]:
                 outer = self.where
                 if loop is None and _has_coin(v):
                     self.where = acc if outer == "None" else self.emit(f"({acc} & {outer})")
-                right, self.where = g(v, loop), outer
+                right, self.where = self.truth(v, loop, pol), outer
                 acc = self.emit(f"({acc} & {right})")
             return acc
-        if isinstance(node, ast.BoolOp):
-            acc = g(node.values[0], loop)
-            for v in node.values[1:]:
-                acc = self.emit(f"({acc} | {g(v, loop)})")
-            return acc
-        if isinstance(node, ast.UnaryOp):
-            if isinstance(node.op, ast.Not):
-                return self.emit(f"_np.logical_not({g(node.operand, loop)})")
-            return self.emit(f"({'-' if isinstance(node.op, ast.USub) else '+'}{g(node.operand, loop)})")
-        if isinstance(node, ast.BinOp):
-            return self.emit(f"({g(node.left, loop)} {ARITH[type(node.op)]} {g(node.right, loop)})")
         if isinstance(node, ast.Compare):
-            acc, left = None, node.left
+            parts, left = [], node.left
             for op, right in zip(node.ops, node.comparators):
-                code = _action_code(left, right)
-                part = self.emit(f"(X['action_code'] {CMP[type(op)]} {code})" if code is not None else
-                                 f"({g(left, loop)} {CMP[type(op)]} {g(right, loop)})")
-                acc = part if acc is None else self.emit(f"({acc} & {part})")
+                parts.append(self.compare(left, op, right, loop, pol))
                 left = right
-            return acc
+            return self._fold("&" if pol else "|", parts)
         if isinstance(node, ast.IfExp):
-            return self.emit(f"_np.where({g(node.test, loop)}, {g(node.body, loop)}, {g(node.orelse, loop)})")
+            c_t, c_f = self.t(node.test, loop), self.f(node.test, loop)
+            b, o = self.truth(node.body, loop, pol), self.truth(node.orelse, loop, pol)
+            return self.emit(f"(({c_t} & {b}) | ({c_f} & {o}))")
         if isinstance(node, ast.Call):
-            fn = node.func.id
-            if fn in ("any", "all"):
-                gen = node.args[0]
-                var = gen.generators[0].target.id
-                guard = "M"
-                for c in gen.generators[0].ifs:
-                    guard = self.emit(f"({guard} & {g(c, var)})")
-                elt = g(gen.elt, var)
-                if fn == "any":
-                    return self.emit(f"_np.logical_or.reduce({self.emit(f'({guard} & {elt})')}, axis=0)")
-                return self.emit(f"_np.logical_and.reduce({self.emit(f'(~{guard} | {elt})')}, axis=0)")
-            if fn == "len":
-                return self.emit("M.sum(axis=0, dtype=_np.float64)")  # a number, as in the scalar path
-            args = [g(a, loop) for a in node.args]
-            if fn == "coin":
-                return self.emit(f"_coin({args[0]}, {args[1]}, {'None' if loop else self.where})")
-            if fn == "known":
-                return self.emit(f"_np.logical_not(_np.isnan({args[0]}))")
-            npfn = {"min": "_np.minimum", "max": "_np.maximum", "abs": "_np.abs"}[fn]
-            acc = args[0] if fn != "abs" else self.emit(f"_np.abs({args[0]})")
-            for a in args[1:]:
-                acc = self.emit(f"{npfn}({acc}, {a})")
-            return acc
+            return self.call(node, loop, pol)
         raise ExprError("internal: unexpected node", ast.unparse(node))
+
+    def compare(self, left, op, right, loop, pol: bool) -> str:
+        sym = CMP[type(op)]
+        typ = left._type  # type: ignore[attr-defined]
+        if typ == BOOL:  # equal where both are true or both false; missing if either is
+            a_t, a_f, b_t, b_f = self.t(left, loop), self.f(left, loop), self.t(right, loop), self.f(right, loop)
+            same = pol == (sym == "==")
+            return self.emit(f"(({a_t} & {b_t}) | ({a_f} & {b_f}))" if same else f"(({a_t} & {b_f}) | ({a_f} & {b_t}))")
+        if typ == STR:
+            code = _action_code(left, right)
+            if code is not None:
+                return self.emit(f"(X['action_code'] {sym if pol else _NEG[sym]} {code})")
+            (a, ka), (b, kb) = self.string(left, loop), self.string(right, loop)
+            out = self.emit(f"({a} {sym if pol else _NEG[sym]} {b})")
+            for k in {ka, kb} - {None}:
+                out = self.emit(f"({out} & {k})")
+            return out
+        a, b = self.num(left, loop), self.num(right, loop)
+        # IEEE: every comparison with NaN is false, so t and f of < <= > >= need no test;
+        # `a != b` is true with NaN, so where an operand may be missing, != reads a < b or a > b
+        if sym in ("==", "!=") and (sym == "==") != pol and not (always_known(left, loop) and always_known(right, loop)):
+            return self.emit(f"(({a} < {b}) | ({a} > {b}))")
+        return self.emit(f"({a} {sym if pol else _NEG[sym]} {b})")
+
+    def call(self, node: ast.Call, loop, pol: bool) -> str:
+        fn = node.func.id  # type: ignore[attr-defined]
+        if fn in ("any", "all"):
+            gen = node.args[0]
+            var = gen.generators[0].target.id
+            guard = "M"  # an intruder counts where it is present and its `if` is true
+            for c in gen.generators[0].ifs:
+                guard = self.emit(f"({guard} & {self.t(c, var)})")
+            elt = self.truth(gen.elt, var, pol)
+            if (fn == "any") == pol:  # any is true / all is false: some counted intruder says so
+                return self.emit(f"_np.logical_or.reduce({self.emit(f'({guard} & {elt})')}, axis=0)")
+            return self.emit(f"_np.logical_and.reduce({self.emit(f'(~{guard} | {elt})')}, axis=0)")
+        if fn == "known":
+            x = self.num(node.args[0], loop)
+            return self.emit(f"_np.logical_not(_np.isnan({x}))" if pol else f"_np.isnan({x})")
+        # coin: codes 1 true, 0 false, -1 missing (or a row the enclosing `and` has settled)
+        (a, ka), (b, kb) = (self.string(x, loop) for x in node.args)
+        known = " & ".join(sorted({ka, kb, "M" if loop else None} - {None})) or "None"  # a loop: present slots
+        codes = self.emit(f"_coin({a}, {b}, {'None' if loop else self.where}, {known})")
+        return self.emit(f"({codes} {'>' if pol else '=='} 0)")
+
+
+_NEG = {"<": ">=", "<=": ">", ">": "<=", ">=": "<", "==": "!=", "!=": "=="}
 
 
 def _action_code(left: ast.AST, right: ast.AST) -> int | None:
@@ -229,30 +459,44 @@ def mark_kinds(tree: ast.AST, scope: Scope) -> None:
 
 
 def compile_scalar(exprs: dict[str, Expr], scope: Scope, seed: int) -> dict[str, Callable]:
-    """name -> f(O, I, P, F, X) evaluating one observation."""
-    env = {"_div": _div, "MISSING": MISSING, "_coin": lambda a, b: coin_value(seed, a, b)}
+    """name -> f(O, I, P, F, X) evaluating one observation: True, False or None (missing) for
+    a condition, a float (NaN: missing) for a number."""
+    env = {"_div": _div, "_min": _min, "_max": _max, "_nan": math.nan, "MISSING": MISSING,
+           "_coin": lambda a, b: coin_value(seed, a, b)}
     out = {}
     for name, e in exprs.items():
         mark_kinds(e.tree, scope)
-        src = f"lambda O, I, P, F, X: {_Gen()(e.tree)}"
-        out[name] = eval(compile(src, f"<{name}>", "eval"), dict(env))  # checked tree only
+        gen = _Scalar()
+        result = gen(e.tree)
+        src = "def f(O, I, P, F, X):\n" + "".join(line + "\n" for line in gen.lines) + f"    return {result}\n"
+        namespace = dict(env)
+        exec(compile(src, f"<{name}>", "exec"), namespace)  # checked tree only
+        out[name] = namespace["f"]
         out[name].source = src
     return out
 
 
 def compile_table(exprs: dict[str, Expr], scope: Scope, seed: int,
-                  features: dict[str, Expr] | None = None) -> Callable:
+                  features: dict[str, Expr] | None = None, export: set[str] | None = None) -> Callable:
     """One kernel f(O, I, M, P, F, X) -> (features, [one column per expression]).
 
-    `features` (in spec order) are computed inside the kernel and returned, so rules share
-    them; without them the kernel reads precomputed ones from F. Columns have shape (n,).
+    The columns are where each condition is true (a rule holds only there), shape (n,).
+    `features` (in spec order) are computed inside the kernel as they are needed, and those
+    in `export` (default all) returned, so rules share them and the override kernel can read
+    them; without them the kernel reads precomputed ones from F. A numeric feature is a
+    float column (NaN: missing); a condition feature is a pair (true mask, false mask).
     """
     memo: dict[tuple[str, str], bool] = {}
 
-    def coin(a, b, where):
+    def coin(a, b, where, known):
+        """int8 codes of coin(a, b): 1 true, 0 false, -1 missing or outside `where`."""
         a, b = np.broadcast_arrays(a, b)
-        out = np.zeros(a.shape, bool)
-        rows = np.flatnonzero(np.broadcast_to(True if where is None else where, a.shape))
+        out = np.full(a.shape, -1, np.int8)
+        need = np.broadcast_to(True, a.shape)
+        for mask in (where, known):
+            if mask is not None:
+                need = need & np.broadcast_to(mask, a.shape)
+        rows = np.flatnonzero(need)
         a, b, flat = a.reshape(-1), b.reshape(-1), out.reshape(-1)
         pairs = list(zip(a[rows].tolist(), b[rows].tolist()))
         if len(memo) > 1 << 16:  # bounded, for engines that live over many episodes
@@ -265,14 +509,19 @@ def compile_table(exprs: dict[str, Expr], scope: Scope, seed: int,
     k = _Kernel()
     for name, e in (features or {}).items():
         mark_kinds(e.tree, scope)
-        k.features[name] = k(e.tree)
+        k.features[name] = e.tree
     outputs = []
     for e in exprs.values():
         mark_kinds(e.tree, scope)
-        outputs.append(k(e.tree))
-    body = "".join(f"        {line}\n" for line in _free_dead(k.lines, {*k.features.values(), *outputs})) \
-        or "        pass\n"
-    feats = ", ".join(f"{name!r}: _b({t}, n)" for name, t in k.features.items())
+        outputs.append(k.t(e.tree))
+    exported = {}
+    for name, e in (features or {}).items():
+        if export is None or name in export:
+            exported[name] = ((k.t(e.tree), k.f(e.tree)) if e.type == BOOL else (k.num(e.tree),))
+    keep = {*outputs, *(t for ts in exported.values() for t in ts)}
+    body = "".join(f"        {line}\n" for line in _free_dead(k.lines, keep)) or "        pass\n"
+    feats = ", ".join(f"{name!r}: " + (f"(_b({ts[0]}, n), _b({ts[1]}, n))" if len(ts) == 2 else f"_b({ts[0]}, n)")
+                      for name, ts in exported.items())
     src = (f"def kernel(O, I, M, P, F, X):\n    n = M.shape[1]\n    with _np.errstate(all='ignore'):\n{body}"
            f"    return {{{feats}}}, [{', '.join(f'_b({t}, n)' for t in outputs)}]\n")
     env = {"_np": np, "_coin": coin, "_b": lambda v, n: np.broadcast_to(v, (n,))}
@@ -281,18 +530,28 @@ def compile_table(exprs: dict[str, Expr], scope: Scope, seed: int,
     return env["kernel"]
 
 
+def truth_values(features: dict[str, Any]) -> dict[str, np.ndarray]:
+    """A kernel's features as plain columns: numbers as they are, conditions as floats 1.0
+    (true), 0.0 (false), NaN (missing): for display and for comparing with the scalar path."""
+    return {name: (np.where(v[0], 1.0, np.where(v[1], 0.0, np.nan)) if isinstance(v, tuple) else v)
+            for name, v in features.items()}
+
+
 def _free_dead(lines: list[str], keep: set[str]) -> list[str]:
     """`del` each temporary after its last use: a smaller working set stays in cache (~25%)."""
-    last = {}
+    last: dict[str, int] = {}
     for k, line in enumerate(lines):
         for name in re.findall(r"\b_t\d+\b", line.split(" = ", 1)[1]):
             last[name] = k
+    dies: dict[int, list[str]] = {}
+    for name, k in last.items():
+        if name not in keep:
+            dies.setdefault(k, []).append(name)
     out = []
     for k, line in enumerate(lines):
         out.append(line)
-        dead = sorted((v for v, j in last.items() if j == k and v not in keep), key=lambda v: int(v[2:]))
-        if dead:
-            out.append(f"del {', '.join(dead)}")
+        if k in dies:
+            out.append(f"del {', '.join(sorted(dies[k], key=lambda v: int(v[2:])))}")
     return out
 
 

@@ -32,12 +32,17 @@ What durable evaluates (the event's conditions), and what is computed in Python 
   uses `/`, `min`, `max` or `abs`, or has arithmetic on both sides (durable's left operand
   must be a plain field). A comparison with arithmetic on one side and a constant on the
   other puts the constant in an event field `_k<n>` instead.
-* Missing values (an absent intruder slot, a null time to collision, a NaN input) travel as
-  0.0 plus `<field>_known: false`: a comparison holds only if all its numeric fields are
-  known, and its negation holds if any is unknown or the flipped comparison holds, which
-  is the native NaN semantics (every comparison with NaN is false except `!=`, so
-  `not (x < 5)` with x missing is true). Missing intruder strings are '' and booleans false,
-  as in the native engine. Infinite inputs cannot be carried (JSON) and raise ValueError.
+* Missing values follow the language's three-valued logic (README): each condition is
+  translated twice, into a formula for "it is true" and one for "it is false" (`cond(node,
+  pol)`); where it is missing, neither holds, and a rule fires only on its "true" formula.
+  A missing number (an absent intruder slot, a null time to collision, a NaN input) travels
+  as 0.0 plus `<field>_known: false`, and a comparison is true or false only where all its
+  numeric fields are known; a boolean or string field of a fixed slot `intruders[k]` is
+  guarded by `i<k>_present` (an absent slot posts false and ''). `known(x)` is false exactly
+  where it is not true. What an `if` of a loop excludes (false or missing) is the negation
+  of its "true" formula. Precomputed fields hold whether the native value is true (or
+  false, or not true), so the native code decides missing values there. Infinite inputs
+  cannot be carried (JSON) and raise ValueError.
 
 The durable_rules 2.0.28 pitfalls are handled here, so callers never meet them:
 * every decision uses the engine's one session id (no growth towards the 1024-session limit
@@ -173,6 +178,23 @@ def _referenced(obj) -> set[str]:
     return out
 
 
+def _neg(f):
+    """The negation of a formula, in negation normal form (each atom's test flipped)."""
+    if f == TRUE or f == FALSE:
+        return FALSE if f == TRUE else TRUE
+    if f[0] in ("and", "or"):
+        return (_or if f[0] == "and" else _and)(*[_neg(x) for x in f[1]])
+    (key, inner), = f[1].items()
+    if not key.startswith("$"):  # equality: a flag flips its value, anything else is $neq
+        return _flag(key, not inner) if isinstance(inner, bool) else _test(key, "!=", inner)
+    (field, rhs), = inner.items()
+    op = next(o for o, d in _DOP.items() if d == key)
+    return _test(field, _NEG[op], rhs)
+
+
+NOT_TRUE = "not true"  # the third polarity: a condition that is false or missing
+
+
 def _to_json(f) -> dict:
     if f[0] == "test":
         return f[1]
@@ -246,8 +268,14 @@ class _Translator:
         self.compiled, self.scope, self.fields, self.seed = compiled, scope, fields, seed
 
     # -- booleans ---------------------------------------------------------------------------
+    def not_true(self, node: ast.AST, env: dict[str, int]):
+        """Formula true exactly when `node` is false or missing (what an `if` of a loop excludes)."""
+        f = _neg(self.cond(node, True, env))
+        return self.precompute(node, NOT_TRUE, env) if _dnf(f) > DNF_LIMIT else f
+
     def cond(self, node: ast.AST, pol: bool, env: dict[str, int]):
-        """Formula true exactly when `node` (a condition) evaluates to `pol` natively.
+        """Formula true exactly when `node` (a condition) is `pol` (True or False) in the
+        three-valued logic; where the condition is missing, neither formula holds.
 
         durable_rules' matching time grows with the number of alternatives of a condition
         (its disjunctive normal form: 65,536 of them take seconds per event), so a
@@ -280,7 +308,7 @@ class _Translator:
                 return self.cond(self.compiled.features[node.id].tree, pol, {})
             raise AssertionError(f"unexpected boolean name {node.id!r}")
         if isinstance(node, ast.Attribute):
-            return _flag(self.leaf(node, env), pol)
+            return _and(*self.present_guard(node), _flag(self.leaf(node, env), pol))
         if isinstance(node, ast.IfExp):
             t, f = self.cond(node.test, True, env), self.cond(node.test, False, env)
             return _or(_and(t, self.cond(node.body, pol, env)), _and(f, self.cond(node.orelse, pol, env)))
@@ -304,27 +332,24 @@ class _Translator:
                 inner = {**env, var: k}
                 present = _flag(self.fields.present(k), True)
                 absent = _flag(self.fields.present(k), False)
-                if fn == "any":  # any holds: some present slot passes the ifs and the element
-                    terms.append(_and(present, *[self.cond(c, True, inner) for c in ifs], self.cond(gen.elt, True, inner))
-                                 if pol else
-                                 _or(absent, *[self.cond(c, False, inner) for c in ifs], self.cond(gen.elt, False, inner)))
-                else:  # all holds: every present slot that passes the ifs passes the element
-                    terms.append(_or(absent, *[self.cond(c, False, inner) for c in ifs], self.cond(gen.elt, True, inner))
-                                 if pol else
-                                 _and(present, *[self.cond(c, True, inner) for c in ifs], self.cond(gen.elt, False, inner)))
+                # a slot counts where it is present and every `if` is true
+                counted = _and(present, *[self.cond(c, True, inner) for c in ifs])
+                skipped = _or(absent, *[self.not_true(c, inner) for c in ifs])
+                if (fn == "any") == pol:  # any true / all false: some counted slot says so
+                    terms.append(_and(counted, self.cond(gen.elt, pol, inner)))
+                else:  # any false / all true: every slot is skipped or says so
+                    terms.append(_or(skipped, self.cond(gen.elt, pol, inner)))
             return (_or if (fn == "any") == pol else _and)(*terms)
         if fn == "known":
             try:
                 cases = self.num(node.args[0], env)
             except _Precompute:
                 return self.precompute(node, pol, env)
-            out = []
+            out = []  # known(x) is never missing: false wherever it is not true
             for guard, _, leaves in cases:
                 flags = [self.fields.known(x) for x in sorted(leaves)]
-                flags = [x for x in flags if x]
-                ok = _and(*[_flag(x, True) for x in flags]) if pol else _or(*[_flag(x, False) for x in flags])
-                out.append(_and(guard, ok))
-            return _or(*out)
+                out.append(_and(guard, *[_flag(x, True) for x in flags if x]))
+            return _or(*out) if pol else _neg(_or(*out))
         # coin(...) and anything else boolean that durable cannot compute
         return self.precompute(node, pol, env)
 
@@ -337,19 +362,17 @@ class _Translator:
             a, na = self.cond(left, True, env), self.cond(left, False, env)
             b, nb = self.cond(right, True, env), self.cond(right, False, env)
             return _or(_and(a, b), _and(na, nb)) if pol else _or(_and(a, nb), _and(na, b))
-        if t == STR:
+        if t == STR:  # a string of an absent intruder slot is missing
             lo, ro = self.string(left, env), self.string(right, env)
-            return self.core(lo, op if pol else _NEG[op], ro)
+            guard = [*self.present_guard(left), *self.present_guard(right)]
+            return _and(*guard, self.core(lo, op if pol else _NEG[op], ro))
         try:
             lcases, rcases = self.num(left, env), self.num(right, env)
             out = []
             for (gl, lo, ll), (gr, ro, lr) in itertools.product(lcases, rcases):
                 flags = [x for x in (self.fields.known(f) for f in sorted(ll | lr)) if x]
-                if pol:
-                    body = _and(*[_flag(x, True) for x in flags], self.core(lo, op, ro))
-                else:
-                    body = _or(*[_flag(x, False) for x in flags], self.core(lo, _NEG[op], ro))
-                out.append(_and(gl, gr, body))
+                # true or false only where every operand is known (three-valued logic)
+                out.append(_and(gl, gr, *[_flag(x, True) for x in flags], self.core(lo, op if pol else _NEG[op], ro)))
             return _or(*out)
         except _Precompute:
             tree = ast.Compare(left=left, ops=[{v: k for k, v in _CMPOPS.items()}[op]()], comparators=[right])
@@ -435,6 +458,13 @@ class _Translator:
             return one(("f", self.fields.count()))
         raise _Precompute  # min, max, abs
 
+    def present_guard(self, node) -> list:
+        """[`i<k>_present`] for a field of a fixed slot `intruders[k]` (a loop's slot is
+        present by its own guard), else []."""
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Subscript):
+            return [_flag(self.fields.present(node.value.slice.value), True)]
+        return []
+
     def leaf(self, node: ast.Attribute, env) -> str:
         base = node.value
         if isinstance(base, ast.Name) and base.id == "ownship":
@@ -444,19 +474,28 @@ class _Translator:
         return self.fields.intr(base.slice.value, node.attr)
 
     # -- the native fallback --------------------------------------------------------------
-    def precompute(self, node, pol: bool, env):
+    def precompute(self, node, pol, env):
+        """A boolean event field computed by the native scalar code: whether `node` is `pol`
+        (True, False, or NOT_TRUE: false or missing)."""
         tree = _Inline(self.compiled, env).visit(copy.deepcopy(node))
         ast.fix_missing_locations(tree)
         text = ast.unparse(tree)
         expr = Expr(text, tree, BOOL, set())
-        fn = compile_scalar({"_p": expr}, self.scope, self.seed)["_p"]
+        value = compile_scalar({"_p": expr}, self.scope, self.seed)["_p"]
+        if pol == NOT_TRUE:
+            def fn(O, I, P, F, X):
+                return value(O, I, P, F, X) is not True
+        else:
+            def fn(O, I, P, F, X):
+                return value(O, I, P, F, X) is pol
+        key = f"{text} @{pol}"
         if "action" in self.scope.extra and any(isinstance(n, ast.Name) and n.id == "action" for n in ast.walk(tree)):
             # it reads the selected action, which only durable's stage 2 knows: one field per
             # possible action, and durable picks the one of the event's `action`
             return _or(*[_and(_test("action", "==", a),
-                              _flag(self.fields.precomputed(f"{text} @action={a}", fn, {"action": a}), pol))
+                              _flag(self.fields.precomputed(f"{key} @action={a}", fn, {"action": a}), True))
                          for a in self.compiled.spec.actions])
-        return _flag(self.fields.precomputed(text, fn, {}), pol)
+        return _flag(self.fields.precomputed(key, fn, {}), True)
 
 
 class _Inline(ast.NodeTransformer):
@@ -547,7 +586,7 @@ class DurableEngine:
         self.precomputed = []  # the texts of what Python computes for durable
         for f, names in zip(self._fields, self.fields):
             for n in names:
-                text = f.specs[n][1].split(" @action=")[0] if f.specs[n][0] == "pre" else None
+                text = f.specs[n][1].split(" @")[0] if f.specs[n][0] == "pre" else None
                 if text and text not in self.precomputed:
                     self.precomputed.append(text)
         digest = hashlib.sha256(json.dumps(self.definition, sort_keys=True).encode()).hexdigest()[:10]
@@ -663,8 +702,8 @@ class DurableEngine:
                     value = f"_num({ref}, {where!r})"
                 elif src[-1] == BOOL:
                     value = tf.format(ref)
-                else:
-                    value = f"_str({ref}, ensure_ascii=False)"
+                else:  # an absent slot's string (None) travels as '' (its slot's flag says absent)
+                    value = f"_str({ref} or '', ensure_ascii=False)"
             elif kind == "present":
                 value = tf.format(f"I[{spec[1]}] is not _MISSING")
             elif kind == "count":

@@ -7,6 +7,8 @@ branch-free integer chain, which is what makes labelling large datasets cheap.
 
 from __future__ import annotations
 
+import ast
+import functools
 import os
 from dataclasses import asdict, dataclass
 from typing import Any, Sequence
@@ -70,7 +72,10 @@ class Engine:
         self._rules = compile_scalar(rules, compiled.scope, seed)
         self._overrides = compile_scalar(overrides, compiled.override_scope, seed)
         self._override_codes = [ACTIONS.index(r.then) for r, _ in compiled.overrides]
-        self._kernel = compile_table(rules, compiled.scope, seed, features=compiled.features)
+        # decisions export only the features the overrides read; `evaluate` exports them all
+        read = {n.id for e in overrides.values() for n in ast.walk(e.tree) if isinstance(n, ast.Name)}
+        self._kernel = compile_table(rules, compiled.scope, seed, features=compiled.features,
+                                     export=read & set(compiled.features))
         self._override_kernel = compile_table(overrides, compiled.override_scope, seed)
         self._action_names = "X['action']" in self._override_kernel.source  # else codes suffice
         self.fields = fields_of([*compiled.features.values(), *rules.values(), *overrides.values()])
@@ -87,17 +92,21 @@ class Engine:
         return F
 
     def hits(self, observation) -> list[str]:
-        """Ids of every rule whose condition holds, in spec order."""
+        """Ids of every rule whose condition holds (is true, not false or missing), in spec order."""
+        return [rid for rid, value in self.truths(observation).items() if value is True]
+
+    def truths(self, observation) -> dict[str, bool | None]:
+        """Every rule's condition: True, False or None (missing), by rule id."""
         O, I = scalar_inputs(observation)
         F = self._scalar_features(O, I)
-        return [rid for rid, fn in self._rules.items() if fn(O, I, self.parameters, F, {})]
+        return {rid: fn(O, I, self.parameters, F, {}) for rid, fn in self._rules.items()}
 
     def decide(self, observation) -> Decision:
         O, I = scalar_inputs(observation)
         F = self._scalar_features(O, I)
         selected = None
         for rid, fn in self._rules.items():
-            if fn(O, I, self.parameters, F, {}):
+            if fn(O, I, self.parameters, F, {}) is True:
                 if selected is None:
                     selected = rid
                     if self.spec.hit_policy == "FIRST":
@@ -119,12 +128,18 @@ class Engine:
 
     def _first_override(self, O, I, F, action: str):
         return next((r for r, _ in self.compiled.overrides
-                     if self._overrides[r.id](O, I, self.parameters, F, {"action": action})), None)
+                     if self._overrides[r.id](O, I, self.parameters, F, {"action": action}) is True), None)
 
     # -- many observations -----------------------------------------------------------
-    def evaluate(self, O, I, M) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
-        """Features and one truth column per rule, in spec order, from columns."""
-        return self._kernel(O, I, M, self.parameters, {}, {})
+    def evaluate(self, O, I, M) -> tuple[dict[str, Any], list[np.ndarray]]:
+        """Every feature (a float column, NaN where missing; a condition as its pair of true
+        and false masks, see codegen.truth_values) and, per rule in spec order, where it holds."""
+        return self._full_kernel(O, I, M, self.parameters, {}, {})
+
+    @functools.cached_property
+    def _full_kernel(self):
+        rules = {r.id: e for r, e in self.compiled.rules}
+        return compile_table(rules, self.compiled.scope, self.seed, features=self.compiled.features)
 
     def override_hits(self, O, I, M, F, selected: np.ndarray) -> list[np.ndarray]:
         """One column per override: whether it holds for the selected action codes."""
@@ -142,7 +157,7 @@ class Engine:
         """Decide from columns (see codegen.batch_inputs), as codes: the final action (index
         into ACTIONS), the deciding rule (index into rule_ids) and the override (index into
         the overrides, -1 for none). `decode` turns them into Decisions."""
-        F, hits = self.evaluate(O, I, M)
+        F, hits = self._kernel(O, I, M, self.parameters, {}, {})
         n = M.shape[1]
         first, count = first_hits(hits, n, count=self.spec.hit_policy == "UNIQUE")
         if (first < 0).any():
@@ -175,11 +190,11 @@ class Engine:
 
     def explain(self, observation) -> dict[str, Any]:
         """Features, every rule's truth value and the decision, for `toolkit rules explain`."""
-        hits = set(self.hits(observation))
+        truths = self.truths(observation)
         d = self.decide(observation)
         return {"features": self.features(observation),
-                "rules": [{"id": r.id, "when": r.when.strip(), "holds": r.id in hits, "then": r.then}
-                          for r, _ in self.compiled.rules],
+                "rules": [{"id": r.id, "when": r.when.strip(), "holds": truths[r.id] is True,
+                           "value": truths[r.id], "then": r.then} for r, _ in self.compiled.rules],
                 "decision": d.to_dict()}
 
 

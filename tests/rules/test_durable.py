@@ -262,7 +262,7 @@ NAN_SPEC = textwrap.dedent("""\
     """)
 
 
-def test_missing_values_follow_native_nan_semantics(tmp_path, shipped):
+def test_missing_values_follow_three_valued_logic(tmp_path, shipped):
     path = tmp_path / "nan.yaml"
     path.write_text(NAN_SPEC)
     native, durable = load_engine(path), load_engine(path, engine="durable")
@@ -275,8 +275,8 @@ def test_missing_values_follow_native_nan_semantics(tmp_path, shipped):
         obs = Observation.model_validate({"ownship": own, "intruders": intruders})
         assert durable.hits(obs) == native.hits(obs), intruders
         assert durable.decide(obs) == native.decide(obs), intruders
-    # no intruders: `not (x < 100)` and `x != 7` with x missing are true, as in Python with NaN
-    assert native.hits(Observation.model_validate({"ownship": own})) == ["a", "b", "d"]
+    # no intruders: `not (x < 100)` and `x != 7` with x missing are missing (three-valued logic)
+    assert native.hits(Observation.model_validate({"ownship": own})) == ["d"]
     nan_own = Observation.model_validate({"ownship": {**own, "speed_mps": float("nan")}})
     assert _outcome(shipped[1], nan_own) == _outcome(shipped[0], nan_own) == EngineError  # a gap in both
     nan_desired = Observation.model_validate({"ownship": {**own, "desired_speed_mps": float("nan"),

@@ -25,7 +25,8 @@ from typing import Any, Callable
 import numpy as np
 
 from toolkit.spec.observation import ACTIONS
-from toolkit.spec.expr import ARITH, BOOL, CMP, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, STR, ExprError, Expr, Scope
+from toolkit.spec.expr import (ARITH, BOOL, CMP, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, STR, Expr, ExprError,
+                               Scope, arith_chain)
 
 
 @functools.lru_cache(maxsize=1 << 16)
@@ -87,16 +88,6 @@ def always_known(node: ast.AST, loop: str | None = None) -> bool:
             isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
         return all(always_known(c, loop) for c in ast.iter_child_nodes(node) if isinstance(c, ast.expr))
     return False  # arithmetic, min, max, abs
-
-
-def arith_chain(node: ast.BinOp) -> tuple[ast.AST, list[tuple[ast.operator, ast.AST]]]:
-    """The left spine of `a + b - c * d ...` as (a, [(op, operand), ...]), in evaluation order,
-    without recursion: a 300-term sum is one chain, not 300 nested levels."""
-    ops = []
-    while isinstance(node, ast.BinOp):
-        ops.append((node.op, node.right))
-        node = node.left
-    return node, ops[::-1]
 
 
 class _Leaves:

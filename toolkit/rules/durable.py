@@ -66,18 +66,21 @@ The durable_rules 2.0.28 pitfalls are handled here, so callers never meet them:
 from __future__ import annotations
 
 import ast
+import contextlib
 import copy
 import decimal
 import hashlib
 import itertools
 import json
 import math
+import sys
 import threading
 from typing import Any, Sequence
 
 from toolkit.rules.codegen import MISSING, compile_scalar, scalar_inputs
 from toolkit.rules.engine import Decision, EngineError
-from toolkit.spec.expr import BOOL, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, STR, Expr, Scope
+from toolkit.spec.expr import (BOOL, INTRUDER_TYPES, MAX_INTRUDERS, MAX_NODES, NUM, OWNSHIP_TYPES, STR, Expr, Scope,
+                               arith_chain)
 from toolkit.spec.rules import CompiledSpec
 
 __all__ = ["DurableEngine", "DurableUnavailable"]
@@ -141,6 +144,19 @@ def _or(*parts):
 
 
 DNF_LIMIT = 128
+ARITH_LIMIT = 16  # longer arithmetic chains are computed natively
+
+
+@contextlib.contextmanager
+def _recursion_room():
+    """Room for the standard library's recursive AST copy and unparse on a long chain (a few
+    frames per link; Python-to-Python calls do not grow the C stack on 3.11+)."""
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(max(limit, 10 * MAX_NODES))
+    try:
+        yield
+    finally:
+        sys.setrecursionlimit(limit)
 
 
 def _dnf(f) -> int:
@@ -438,17 +454,23 @@ class _Translator:
                 return cases
             return [(g, ("c", -o[1]) if o[0] == "c" else ("a", "$mul", o, ("c", -1.0)), lv) for g, o, lv in cases]
         if isinstance(node, ast.BinOp):
-            if type(node.op) not in _AOP:
-                raise _Precompute  # division: durable's C division differs on 0 and NaN
-            dop, pyop = _AOP[type(node.op)]
-            out = []
-            for (gl, lo, ll), (gr, ro, lr) in itertools.product(self.num(node.left, env), self.num(node.right, env)):
-                g = _and(gl, gr)
-                if g == FALSE:
-                    continue
-                o = ("c", pyop(lo[1], ro[1])) if lo[0] == ro[0] == "c" else ("a", dop, lo, ro)
-                out.append((g, o, ll | lr))
-            return out
+            first, chain = arith_chain(node)
+            if len(chain) > ARITH_LIMIT:
+                raise _Precompute  # a long chain would nest durable's JSON that deep
+            cases = self.num(first, env)
+            for op, right in chain:
+                if type(op) not in _AOP:
+                    raise _Precompute  # division: durable's C division differs on 0 and NaN
+                dop, pyop = _AOP[type(op)]
+                out = []
+                for (gl, lo, ll), (gr, ro, lr) in itertools.product(cases, self.num(right, env)):
+                    g = _and(gl, gr)
+                    if g == FALSE:
+                        continue
+                    o = ("c", pyop(lo[1], ro[1])) if lo[0] == ro[0] == "c" else ("a", dop, lo, ro)
+                    out.append((g, o, ll | lr))
+                cases = out
+            return cases
         if isinstance(node, ast.IfExp):
             t, f = self.cond(node.test, True, env), self.cond(node.test, False, env)
             out = [(_and(t, g), o, lv) for g, o, lv in self.num(node.body, env)]
@@ -477,9 +499,10 @@ class _Translator:
     def precompute(self, node, pol, env):
         """A boolean event field computed by the native scalar code: whether `node` is `pol`
         (True, False, or NOT_TRUE: false or missing)."""
-        tree = _Inline(self.compiled, env).visit(copy.deepcopy(node))
-        ast.fix_missing_locations(tree)
-        text = ast.unparse(tree)
+        with _recursion_room():  # an arithmetic chain (up to expr.MAX_NODES long) recurses here
+            tree = _Inline(self.compiled, env).visit(copy.deepcopy(node))
+            ast.fix_missing_locations(tree)
+            text = ast.unparse(tree)
         expr = Expr(text, tree, BOOL, set())
         value = compile_scalar({"_p": expr}, self.scope, self.seed)["_p"]
         if pol == NOT_TRUE:

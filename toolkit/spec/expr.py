@@ -8,19 +8,35 @@ the offending text. toolkit.rules.codegen compiles the checked tree.
 from __future__ import annotations
 
 import ast
+import difflib
+import math
 import re
 from dataclasses import dataclass, field
-from toolkit.spec.observation import INTRUDER_FIELDS, OWNSHIP_FIELDS, Intruder, Ownship
+from typing import Literal, get_args, get_origin
+
+from toolkit.spec.observation import INTRUDER_FIELDS, OWNSHIP_FIELDS, STRING_DOMAINS, Intruder, Ownship
 
 NUM, BOOL, STR, INTRUDER, INTRUDERS = "number", "bool", "string", "intruder", "intruders"
 MAX_INTRUDERS = 2
+
+# Bounds on one expression (a condition or a feature), checked before anything walks it:
+MAX_TEXT = 20_000   # characters
+MAX_NODES = 2_000   # syntax-tree nodes: a 50,000-term `and` chain is refused here
+MAX_DEPTH = 40      # nesting levels; a chain `a + b - c ...` or `a and b and c ...` is one level
+MAX_LITERAL = 2 ** 53  # |number literal|: every integer up to it is exact in a double
 
 
 def _field_types(model) -> dict[str, str]:
     out = {}
     for name, info in model.model_fields.items():
-        ann = str(info.annotation)
-        out[name] = BOOL if info.annotation is bool else NUM if ("float" in ann or "int" in ann) else STR
+        ann = info.annotation
+        if ann is bool:
+            out[name] = BOOL
+        elif get_origin(ann) is Literal or ann is str:
+            out[name] = STR
+        else:  # float, int, Optional[float]
+            assert any(t in (float, int) for t in (ann, *get_args(ann))), (name, ann)
+            out[name] = NUM
     return out
 
 
@@ -45,16 +61,19 @@ class ExprError(ValueError):
 
     def __init__(self, message: str, text: str = ""):
         self.text = text
-        super().__init__(f"{message}: {text!r}" if text else message)
+        shown = text if len(text) <= 120 else text[:117] + "..."
+        super().__init__(f"{message}: {shown!r}" if text else message)
 
 
 @dataclass
 class Scope:
-    """What a condition may name: parameters (numbers), features (typed), and `action` in overrides."""
+    """What a condition may name: parameters (numbers), features (typed), and `action` in
+    overrides; `domains`: the values a string name may take (`action`: the spec's actions)."""
 
     parameters: dict[str, float]
     features: dict[str, str] = field(default_factory=dict)
     extra: dict[str, str] = field(default_factory=dict)
+    domains: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 @dataclass
@@ -69,15 +88,46 @@ class Expr:
 
 def parse(text: str, scope: Scope, want: str | None = None) -> Expr:
     text = re.sub(r"\s*\n\s*", " ", str(text)).strip()  # YAML folded blocks keep newlines
+    if len(text) > MAX_TEXT:
+        raise ExprError(f"expression too long ({len(text):,} characters; at most {MAX_TEXT:,})")
     try:
         tree = ast.parse(text, mode="eval").body
     except SyntaxError as exc:
-        raise ExprError(f"syntax error ({exc.msg})", text) from None
+        raise ExprError(f"syntax error ({exc.msg})", text[:200]) from None
+    except (RecursionError, MemoryError, ValueError) as exc:  # the parser's own limits
+        raise ExprError(f"expression too deeply nested or too large ({type(exc).__name__})", text[:200]) from None
+    _check_size(tree, text)
     checker = _Checker(scope, text)
     typ = checker.type_of(tree, {})
     if want and typ != want:
         raise ExprError(f"expected a {want} expression, got a {typ}", text)
     return Expr(text, tree, typ, checker.names)
+
+
+def arith_chain(node: ast.BinOp) -> tuple[ast.AST, list[tuple[ast.operator, ast.AST]]]:
+    """The left spine of `a + b - c * d ...` as (a, [(op, operand), ...]), in evaluation order,
+    without recursion: a 300-term sum is one chain, not 300 nested levels. Everything that
+    walks a checked tree walks arithmetic through this."""
+    ops = []
+    while isinstance(node, ast.BinOp):
+        ops.append((node.op, node.right))
+        node = node.left
+    return node, ops[::-1]
+
+
+def _check_size(tree: ast.AST, text: str) -> None:
+    """MAX_NODES and MAX_DEPTH, counted without recursion (the tree may be anything)."""
+    stack, nodes = [(tree, 1)], 0
+    while stack:
+        node, depth = stack.pop()
+        nodes += 1
+        if nodes > MAX_NODES:
+            raise ExprError(f"expression too large (more than {MAX_NODES:,} syntax nodes)", text[:200])
+        if depth > MAX_DEPTH:
+            raise ExprError(f"expression nested too deeply (more than {MAX_DEPTH} levels)", segment(text, node)[:200])
+        for child in ast.iter_child_nodes(node):
+            same_chain = isinstance(node, ast.BinOp) and child is node.left
+            stack.append((child, depth if same_chain else depth + 1))
 
 
 def segment(text: str, node: ast.AST) -> str:
@@ -101,6 +151,10 @@ class _Checker:
             if isinstance(node.value, bool):
                 return BOOL
             if isinstance(node.value, (int, float)):
+                if isinstance(node.value, float) and not math.isfinite(node.value):
+                    self.fail("a number must be finite", node)
+                if abs(node.value) > MAX_LITERAL:
+                    self.fail(f"a number must be at most 2^53 = {MAX_LITERAL:,} in magnitude", node)
                 return NUM
             if isinstance(node.value, str):
                 return STR
@@ -156,10 +210,17 @@ class _Checker:
                 return NUM
             self.fail("unsupported unary operator", node)
         if isinstance(node, ast.BinOp):
-            if type(node.op) not in ARITH:
-                self.fail("only + - * / are allowed", node)
-            if self.type_of(node.left, local) != NUM or self.type_of(node.right, local) != NUM:
+            first, chain = arith_chain(node)
+            if self.type_of(first, local) != NUM:
                 self.fail("arithmetic needs numbers", node)
+            parent = node
+            for op, right in reversed(chain):  # the spine's nodes, outermost first
+                if type(op) not in ARITH:
+                    self.fail("only + - * / are allowed", parent)
+                if self.type_of(right, local) != NUM:
+                    self.fail("arithmetic needs numbers", parent)
+                parent._type = NUM  # type: ignore[attr-defined]
+                parent = parent.left
             return NUM
         if isinstance(node, ast.Compare):
             if any(type(op) not in CMP for op in node.ops):
@@ -169,6 +230,11 @@ class _Checker:
                 self.fail("comparison needs two numbers, two strings or two conditions", node)
             if types[0] != NUM and any(type(op) not in (ast.Eq, ast.NotEq) for op in node.ops):
                 self.fail("strings and conditions compare only with == and !=", node)
+            if types[0] == STR:
+                operands = [node.left, *node.comparators]
+                for a, b in zip(operands, operands[1:]):
+                    self._check_constant(a, b)
+                    self._check_constant(b, a)
             return BOOL
         if isinstance(node, ast.IfExp):
             if self.type_of(node.test, local) != BOOL:
@@ -180,6 +246,24 @@ class _Checker:
         if isinstance(node, ast.Call):
             return self._call(node, local)
         self.fail(f"{type(node).__name__} is not part of the condition language", node)
+
+    def _domain(self, node: ast.AST) -> tuple[str, tuple[str, ...]] | None:
+        """(what it is, allowed values) of a string with a finite declared domain."""
+        if isinstance(node, ast.Attribute) and node.attr in STRING_DOMAINS:
+            return segment(self.text, node), STRING_DOMAINS[node.attr]
+        if isinstance(node, ast.Name) and node.id in self.scope.domains:
+            return node.id, self.scope.domains[node.id]
+        return None
+
+    def _check_constant(self, field_node: ast.AST, const: ast.AST) -> None:
+        """`config == 'Z'` can never hold: a load error naming the nearest valid value."""
+        domain = self._domain(field_node)
+        if domain is None or not isinstance(const, ast.Constant) or const.value in domain[1]:
+            return
+        what, values = domain
+        nearest = difflib.get_close_matches(const.value, values, n=1, cutoff=0.0)[0]
+        self.fail(f"{const.value!r} is not a value of {what} (one of {', '.join(values)}); "
+                  f"did you mean {nearest!r}?", const)
 
     def _call(self, node: ast.Call, local):
         fn = node.func.id if isinstance(node.func, ast.Name) else None

@@ -8,12 +8,13 @@ actions) with the line of every offending field, so a rule author sees
 from __future__ import annotations
 
 import copy
+import math
 import os
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from toolkit.spec.expr import BOOL, NUM, ExprError, Expr, Scope, parse
+from toolkit.spec.expr import BOOL, MAX_LITERAL, NUM, ExprError, Expr, Scope, parse
 from toolkit.spec.observation import ACTIONS, Observation
 from toolkit.spec.source import Source, SpecError, apply_overrides, read_yaml, validate
 
@@ -33,12 +34,21 @@ class Parameter(_Strict):
     def _numeric(cls, v):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ValueError("must be a number")
+        if not math.isfinite(v) or abs(v) > MAX_LITERAL:
+            raise ValueError(f"must be a finite number of magnitude at most 2^53 = {MAX_LITERAL:,}, got {v!r}")
         return v
+
+
+def _condition_text(v):
+    """A YAML boolean (`when: true`, unquoted) is the condition `true` (or `false`)."""
+    return ("true" if v else "false") if isinstance(v, bool) else v
 
 
 class Feature(_Strict):
     expr: str
     description: str = ""
+
+    _text = field_validator("expr", mode="before")(_condition_text)
 
 
 class Rule(_Strict):
@@ -46,6 +56,8 @@ class Rule(_Strict):
     when: str
     then: str
     description: str = ""
+
+    _text = field_validator("when", mode="before")(_condition_text)
 
 
 class Example(_Strict):
@@ -72,6 +84,11 @@ class RuleSpec(_Strict):
     overrides: list[Rule] = Field(default_factory=list)
     examples: Examples = Field(default_factory=Examples)
 
+    @field_validator("features", mode="before")
+    @classmethod
+    def _feature_texts(cls, v):
+        return {k: _condition_text(x) for k, x in v.items()} if isinstance(v, dict) else v
+
 
 class CompiledSpec:
     """A validated spec with its checked expressions, ready for an engine."""
@@ -92,7 +109,8 @@ class CompiledSpec:
             self.features[name] = e
             self.scope.features[name] = e.type
         self.rules = self._rules("rules", spec.rules)
-        self.override_scope = Scope(self.parameters, dict(self.scope.features), {"action": "string"})
+        self.override_scope = Scope(self.parameters, dict(self.scope.features), {"action": "string"},
+                                    {"action": tuple(spec.actions)})
         self.overrides = self._rules("overrides", spec.overrides, self.override_scope)
         ids = [r.id for r in spec.rules + spec.overrides]
         for i, r in enumerate(spec.rules + spec.overrides):

@@ -13,7 +13,7 @@ import typer
 
 from toolkit.cli import app
 from toolkit.cli.common import Set, friendly, output
-from toolkit.rules import load_engine
+from toolkit.rules import EngineError, load_engine
 from toolkit.rules.analysis import MAX_CELLS, TIMEOUT_S, EncodingMismatch, NotProved, table_rows
 from toolkit.rules.analysis import check as check_spec, table as decision_table
 from toolkit.spec.observation import Observation, json_schema
@@ -182,11 +182,16 @@ def test(spec: Path, set_: Optional[list[str]] = Set, engine: EngineName = Engin
     eng = _engine(spec, set_, seed, engine)
     failed = 0
     for ex, obs in eng.compiled.examples:
-        d = eng.decide(obs)
+        expected = f"expected {ex.expect}{' by ' + ex.rule if ex.rule else ''}"
+        try:
+            d = eng.decide(obs)
+        except EngineError as exc:  # a gap or a UNIQUE overlap: this example fails, the rest still run
+            failed += 1
+            typer.echo(f"FAIL  {ex.name}: {expected}, got no decision: {exc}")
+            continue
         ok = d.action == ex.expect and (ex.rule is None or ex.rule in (d.rule_id, d.override_id))
         failed += not ok
-        typer.echo(f"{'PASS' if ok else 'FAIL'}  {ex.name}: expected {ex.expect}"
-                   f"{' by ' + ex.rule if ex.rule else ''}, got {d.action} by {d.rule_id}"
+        typer.echo(f"{'PASS' if ok else 'FAIL'}  {ex.name}: {expected}, got {d.action} by {d.rule_id}"
                    f"{' overridden by ' + d.override_id if d.override_id else ''}")
     total = len(eng.compiled.examples)
     typer.echo(f"{total - failed} passed, {failed} failed")
@@ -207,12 +212,19 @@ def explain(spec: Path, input: Path = typer.Option(..., "--input", "-i"), index:
         d = info["decision"]
         typer.echo(f"# observation {k} (ownship {observations[k].ownship.id})")
         for name, value in info["features"].items():
-            typer.echo(f"  feature {name} = {value}")
-        for r in info["rules"]:
+            typer.echo(f"  feature {name} = {_shown(value)}")
+        for r in info["rules"]:  # [x] true, [ ] false, [?] missing
             mark = "->" if r["id"] == d["rule_id"] else ("  " if not r["holds"] else " +")
-            typer.echo(f"  {mark} [{'x' if r['holds'] else ' '}] {r['id']}: {r['when']}  => {r['then']}")
+            box = {True: "x", False: " ", None: "?"}[r["value"]]
+            typer.echo(f"  {mark} [{box}] {r['id']}: {r['when']}  => {r['then']}")
         over = f", overridden by {d['override_id']} to {d['action']}" if d["override_id"] else ""
-        typer.echo(f"  decision: {d['selected']} by {d['rule_id']} (first hit){over}")
+        hit = "first hit" if eng.spec.hit_policy == "FIRST" else "the only hit"
+        typer.echo(f"  decision: {d['selected']} by {d['rule_id']} ({hit}){over}")
+
+
+def _shown(value) -> str:
+    """A feature's value as `explain` prints it: a missing one (None, NaN) says so."""
+    return "missing" if value is None or value != value else str(value)
 
 
 @rules_app.command()

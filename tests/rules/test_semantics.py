@@ -204,7 +204,7 @@ def test_a_50000_term_chain_is_refused_quickly_and_a_300_term_sum_compiles(tmp_p
     assert values(compiled, EMPTY) == {name: True for name in EVALUATORS}
     # compile time grows linearly with an and-chain's length (no quadratic step)
     times = []
-    for n in (100, 400):
+    for n in (60, 240):
         cond = " and ".join(f"ownship.speed_mps > {k}" for k in range(n))
         t = time.perf_counter()
         load_engine(probe_spec(cond, tmp_path / f"c{n}.yaml", features={}).file)

@@ -481,12 +481,13 @@ def compile_table(exprs: dict[str, Expr], scope: Scope, seed: int,
 
     def coin(a, b, where, known):
         """int8 codes of coin(a, b): 1 true, 0 false, -1 missing or outside `where`."""
-        a, b = np.broadcast_arrays(a, b)
-        out = np.full(a.shape, -1, np.int8)
-        need = np.broadcast_to(True, a.shape)
-        for mask in (where, known):
-            if mask is not None:
-                need = need & np.broadcast_to(mask, a.shape)
+        masks = [m for m in (where, known) if m is not None]
+        shape = np.broadcast_shapes(np.shape(a), np.shape(b), *(np.shape(m) for m in masks))
+        a, b = np.broadcast_to(a, shape), np.broadcast_to(b, shape)
+        out = np.full(shape, -1, np.int8)
+        need = np.broadcast_to(True, shape)
+        for mask in masks:
+            need = need & mask
         rows = np.flatnonzero(need)
         a, b, flat = a.reshape(-1), b.reshape(-1), out.reshape(-1)
         pairs = list(zip(a[rows].tolist(), b[rows].tolist()))

@@ -398,6 +398,8 @@ class _Translator:
         """`lo op ro` on known operands: a folded constant or one durable test."""
         if lo[0] == "c" and ro[0] == "c":
             return TRUE if _PYOP[op](lo[1], ro[1]) else FALSE
+        if lo == ro and lo[0] == "f":  # a known field against itself (durable refuses the test)
+            return TRUE if op in ("<=", ">=", "==") else FALSE
         if any(o[0] == "c" and isinstance(o[1], float) and not math.isfinite(o[1]) for o in (lo, ro)):
             raise _Precompute  # an infinite or NaN parameter: JSON cannot carry it
         if lo[0] != "f" and ro[0] == "f":

@@ -42,7 +42,9 @@ features:
   threat_ahead_other_route:
     expr: any(i.distance_m <= safe_distance_m and i.ahead and not i.same_route for i in intruders)
   collision_risk:
-    # intruders are sorted closest first, so intruders[0] is the closest such intruder
+    # intruders are sorted closest first, so intruders[0] is the closest such intruder;
+    # `len(intruders) > 0 and` makes it false, not missing, with no intruder (three-valued
+    # logic, README): so every feature here is known and the spec needed no change for it
     expr: len(intruders) > 0 and intruders[0].distance_m <= collision_distance_m
   speed_advantage:
     expr: ownship.speed_mps - intruders[0].speed_mps if len(intruders) > 0 else 0

@@ -255,3 +255,15 @@ def test_explain_says_first_hit_only_under_first(tmp_path, policy, words):
     assert r.exit_code == 0, r.output
     assert f"decision: accelerate by slow {words}" in r.output
     assert ("first hit" in r.output) == (policy == "FIRST")
+
+
+def test_features_doubling_each_other_are_refused_at_load(tmp_path):
+    """f1 = f0 + f0, f2 = f1 + f1, ...: written out (as durable_rules inlines features) the
+    condition doubles per feature; the load refuses it at the feature that crosses the bound."""
+    feats = "  f0: ownship.speed_mps + ownship.speed_mps\n" + "".join(f"  f{k}: f{k - 1} + f{k - 1}\n" for k in range(1, 30))
+    path = tmp_path / "bomb.yaml"
+    path.write_text("name: b\nfeatures:\n" + feats + "rules:\n  - {id: a, when: 'f29 > 0', then: hold}\n")
+    t = time.perf_counter()
+    with pytest.raises(SpecError, match=r"bomb.yaml:14: features.f11: with its features written out .* at most 20,000"):
+        load_rulespec(path)
+    assert time.perf_counter() - t < 2

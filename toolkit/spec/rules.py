@@ -7,6 +7,7 @@ actions) with the line of every offending field, so a rule author sees
 
 from __future__ import annotations
 
+import ast
 import copy
 import math
 import os
@@ -14,9 +15,12 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from toolkit.spec.expr import BOOL, MAX_LITERAL, NUM, ExprError, Expr, Scope, parse
+from toolkit.spec.expr import BOOL, MAX_LITERAL, MAX_NODES, NUM, ExprError, Expr, Scope, parse
 from toolkit.spec.observation import ACTIONS, Observation
 from toolkit.spec.source import Source, SpecError, apply_overrides, read_yaml, validate
+
+
+MAX_INLINED = 10 * MAX_NODES  # syntax nodes of one condition with its features written out
 
 
 class _Strict(BaseModel):
@@ -97,6 +101,7 @@ class CompiledSpec:
         self.spec, self.source, self.file = spec, source, source.file
         self.parameters = {k: p.value for k, p in spec.parameters.items()}
         self.scope = Scope(self.parameters)
+        self._sizes: dict[str, int] = {}  # feature -> its inlined size
         self.features: dict[str, Expr] = {}
         for name, feat in spec.features.items():
             text = feat if isinstance(feat, str) else feat.expr
@@ -108,6 +113,7 @@ class CompiledSpec:
                 raise source.error(loc, f"a feature must be a number or a condition, got a {e.type}")
             self.features[name] = e
             self.scope.features[name] = e.type
+            self._sizes[name] = self._inlined_size(e, loc)
         self.rules = self._rules("rules", spec.rules)
         self.override_scope = Scope(self.parameters, dict(self.scope.features), {"action": "string"},
                                     {"action": tuple(spec.actions)})
@@ -131,8 +137,19 @@ class CompiledSpec:
             if r.then not in self.spec.actions:
                 raise self.source.error((section, i, "then"),
                                         f"action {r.then!r} is not in the action set {self.spec.actions}")
-            out.append((r, self._parse(r.when, (section, i, "when"), BOOL, scope)))
+            e = self._parse(r.when, (section, i, "when"), BOOL, scope)
+            self._inlined_size(e, (section, i, "when"))
+            out.append((r, e))
         return out
+
+    def _inlined_size(self, e: Expr, loc) -> int:
+        """The size of `e` with every feature it names written out, as durable_rules and the
+        analysis see it: features naming features twice over would grow it exponentially."""
+        size = sum(self._sizes.get(n.id, 1) if isinstance(n, ast.Name) else 1 for n in ast.walk(e.tree))
+        if size > MAX_INLINED:
+            raise self.source.error(loc, f"with its features written out this has {size:,} syntax nodes "
+                                         f"(at most {MAX_INLINED:,}); simplify the features it builds on")
+        return size
 
     def _example(self, i: int, ex: Example) -> tuple[Example, Observation]:
         defaults = self.spec.examples.defaults

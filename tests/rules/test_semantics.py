@@ -264,6 +264,6 @@ def test_features_doubling_each_other_are_refused_at_load(tmp_path):
     path = tmp_path / "bomb.yaml"
     path.write_text("name: b\nfeatures:\n" + feats + "rules:\n  - {id: a, when: 'f29 > 0', then: hold}\n")
     t = time.perf_counter()
-    with pytest.raises(SpecError, match=r"bomb.yaml:14: features.f11: with its features written out .* at most 20,000"):
+    with pytest.raises(SpecError, match=r"bomb.yaml:14: features.f11: with its features written out .*at most 20,000"):
         load_rulespec(path)
     assert time.perf_counter() - t < 2

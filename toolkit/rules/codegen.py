@@ -190,9 +190,10 @@ class _Scalar(_Leaves):
         """Kleene `and` (conj) or `or` of thunks that emit an operand and return its value;
         an operand is computed only while the result is undecided."""
         stop, keep = ("False", "True") if conj else ("True", "False")
+        first = operands[0]()
         if len(operands) == 1:
-            return operands[0]()
-        acc = self.tmp(operands[0]())
+            return first
+        acc = first if re.fullmatch(r"_v\d+", first) else self.tmp(first)  # a fresh local of ours: reuse it
         for operand in operands[1:]:
             self.put(f"if {acc} is not {stop}:")
             self.depth += 1

@@ -1,8 +1,8 @@
 """Every evaluator of the condition language, behind one signature, for the cross-evaluator tests.
 
 An evaluator is `fn(compiled, observation) -> True | False | None`: the three-valued truth
-of the condition of rule `probe` of a compiled spec (see `probe_spec`). Adding an evaluator
-(the static analysis's own encoding, for one) is one more entry in EVALUATORS.
+of the condition of rule `probe` of a compiled spec (see `probe_spec`). Adding an evaluator is
+one more entry in EVALUATORS.
 
 `probe_spec` also declares rule `probe_not: not (<condition>)`, so an evaluator that only
 says which rules hold (durable_rules) still shows all three values: the condition is true
@@ -87,7 +87,14 @@ def durable(compiled: CompiledSpec, observation) -> bool | None:
         return _from_hits(engine.hits(observation))
 
 
-EVALUATORS = {"scalar": scalar, "batch": batch}
+def smt(compiled: CompiledSpec, observation) -> bool | None:
+    """The static analysis's z3 encoding, with the observation's values pinned."""
+    from toolkit.rules.codegen import coin_value
+    from toolkit.rules.smt import truths
+    return truths(compiled, observation, 1, coin_value)["probe"]
+
+
+EVALUATORS = {"scalar": scalar, "batch": batch, "smt": smt}
 if importlib.util.find_spec("durable") is not None:  # durable-rules builds on Python 3.11-3.12 only
     EVALUATORS["durable"] = durable
 

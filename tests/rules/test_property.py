@@ -4,8 +4,8 @@ Hypothesis draws a condition from the grammar of the condition language (compari
 arithmetic, `x if c else y`, any/all with and without `if`, len, min/max/abs, known, coin,
 parameters, features, `intruders[k]` and loop fields, string and boolean comparisons) and
 observations with 0, 1 or 2 intruders, null times to collision and equal values (ties,
-division by zero); every evaluator of tests.rules.evaluators must give the same value:
-true, false or missing.
+division by zero); every evaluator of tests.rules.evaluators (scalar, batch kernel,
+durable_rules, the analysis's z3 encoding) must give the same value: true, false or missing.
 """
 
 from __future__ import annotations
@@ -116,4 +116,4 @@ def test_every_evaluator_gives_the_same_truth_value(tmp_path, condition, batch):
 
 
 def test_the_registry_has_every_engine():
-    assert {"scalar", "batch"} <= set(EVALUATORS)
+    assert {"scalar", "batch", "smt"} <= set(EVALUATORS)

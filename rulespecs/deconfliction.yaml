@@ -64,7 +64,9 @@ features:
   threat_ahead:
     expr: any(i.distance_m <= safe_distance_m and i.ahead for i in intruders)
   collision_pair:
-    # intruders are sorted closest first, so intruders[0] is the closest intruder
+    # intruders are sorted closest first, so intruders[0] is the closest intruder;
+    # `len(intruders) > 0 and` makes it false, not missing, with no intruder (three-valued
+    # logic, README), so every feature here is known with an empty sky
     expr: len(intruders) > 0 and intruders[0].distance_m <= collision_distance_m and not intruders[0].same_route
     description: the closest intruder is on another route inside the collision distance (the tie-break's pair)
   threat_ahead_same_route:

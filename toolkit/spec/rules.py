@@ -7,15 +7,20 @@ actions) with the line of every offending field, so a rule author sees
 
 from __future__ import annotations
 
+import ast
 import copy
+import math
 import os
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from toolkit.spec.expr import BOOL, NUM, ExprError, Expr, Scope, parse
+from toolkit.spec.expr import BOOL, MAX_LITERAL, MAX_NODES, NUM, ExprError, Expr, Scope, parse
 from toolkit.spec.observation import ACTIONS, Observation
 from toolkit.spec.source import Source, SpecError, apply_overrides, read_yaml, validate
+
+
+MAX_INLINED = 10 * MAX_NODES  # syntax nodes of one condition with its features written out
 
 
 class _Strict(BaseModel):
@@ -33,12 +38,21 @@ class Parameter(_Strict):
     def _numeric(cls, v):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ValueError("must be a number")
+        if not math.isfinite(v) or abs(v) > MAX_LITERAL:
+            raise ValueError(f"must be a finite number of magnitude at most 2^53 = {MAX_LITERAL:,}, got {v!r}")
         return v
+
+
+def _condition_text(v):
+    """A YAML boolean (`when: true`, unquoted) is the condition `true` (or `false`)."""
+    return ("true" if v else "false") if isinstance(v, bool) else v
 
 
 class Feature(_Strict):
     expr: str
     description: str = ""
+
+    _text = field_validator("expr", mode="before")(_condition_text)
 
 
 class Rule(_Strict):
@@ -46,6 +60,8 @@ class Rule(_Strict):
     when: str
     then: str
     description: str = ""
+
+    _text = field_validator("when", mode="before")(_condition_text)
 
 
 class Example(_Strict):
@@ -72,6 +88,11 @@ class RuleSpec(_Strict):
     overrides: list[Rule] = Field(default_factory=list)
     examples: Examples = Field(default_factory=Examples)
 
+    @field_validator("features", mode="before")
+    @classmethod
+    def _feature_texts(cls, v):
+        return {k: _condition_text(x) for k, x in v.items()} if isinstance(v, dict) else v
+
 
 class CompiledSpec:
     """A validated spec with its checked expressions, ready for an engine."""
@@ -80,6 +101,7 @@ class CompiledSpec:
         self.spec, self.source, self.file = spec, source, source.file
         self.parameters = {k: p.value for k, p in spec.parameters.items()}
         self.scope = Scope(self.parameters)
+        self._sizes: dict[str, int] = {}  # feature -> its inlined size
         self.features: dict[str, Expr] = {}
         for name, feat in spec.features.items():
             text = feat if isinstance(feat, str) else feat.expr
@@ -91,8 +113,10 @@ class CompiledSpec:
                 raise source.error(loc, f"a feature must be a number or a condition, got a {e.type}")
             self.features[name] = e
             self.scope.features[name] = e.type
+            self._sizes[name] = self._inlined_size(e, loc)
         self.rules = self._rules("rules", spec.rules)
-        self.override_scope = Scope(self.parameters, dict(self.scope.features), {"action": "string"})
+        self.override_scope = Scope(self.parameters, dict(self.scope.features), {"action": "string"},
+                                    {"action": tuple(spec.actions)})
         self.overrides = self._rules("overrides", spec.overrides, self.override_scope)
         ids = [r.id for r in spec.rules + spec.overrides]
         for i, r in enumerate(spec.rules + spec.overrides):
@@ -113,8 +137,19 @@ class CompiledSpec:
             if r.then not in self.spec.actions:
                 raise self.source.error((section, i, "then"),
                                         f"action {r.then!r} is not in the action set {self.spec.actions}")
-            out.append((r, self._parse(r.when, (section, i, "when"), BOOL, scope)))
+            e = self._parse(r.when, (section, i, "when"), BOOL, scope)
+            self._inlined_size(e, (section, i, "when"))
+            out.append((r, e))
         return out
+
+    def _inlined_size(self, e: Expr, loc) -> int:
+        """The size of `e` with every feature it names written out, as durable_rules and the
+        analysis see it: features naming features twice over would grow it exponentially."""
+        size = sum(self._sizes.get(n.id, 1) if isinstance(n, ast.Name) else 1 for n in ast.walk(e.tree))
+        if size > MAX_INLINED:
+            raise self.source.error(loc, f"with its features written out this has {size:,} syntax nodes "
+                                         f"(at most {MAX_INLINED:,}); simplify the features it builds on")
+        return size
 
     def _example(self, i: int, ex: Example) -> tuple[Example, Observation]:
         defaults = self.spec.examples.defaults

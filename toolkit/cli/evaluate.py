@@ -97,9 +97,10 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
                                                               help="declared names (A B C) or scenario files "
                                                                    "[default: A B C]"),
                 episodes: Optional[int] = typer.Option(None, help="episodes per scenario and model [default: 10]"),
-                llm_agents: Optional[int] = typer.Option(None, "--llm-agents",
+                llm_agents: Optional[str] = typer.Option(None, "--llm-agents",
                                                          help="agents per episode flying the model; the rest fly "
-                                                              "the rules [default: 10]"),
+                                                              "the rules; `all`: every agent (fleet A/B) "
+                                                              "[default: 10]"),
                 decoder: Optional[str] = typer.Option(None, help="score | generate [default: score]"),
                 workers: Optional[int] = typer.Option(None, help="episode processes, an LLM each; 1 = in this "
                                                                  "process; 0 = one per core [default: 0]"),
@@ -117,6 +118,8 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
                                                               "output_dir/closed_loop, else out/evaluate/closed_loop]")):
     """Table 3: per scenario, episodes with LLM agents among rule-based ones: NMACs/episode (All, L-L, L-R),
     success rate and flight time of the LLM agents, mean ± std, bolded as in the paper; Figure 3 snapshots.
+    Every model flies the same traffic draws; with two or more models, a paired comparison against the first
+    (A=old.yaml B=new.yaml --llm-agents all: a fleet A/B of two rule specs).
     --set overrides scenario values (traffic.per_route=2)."""
     from toolkit.dataset.episodes import default_workers
     from toolkit.evaluate.closed_loop import evaluate_closed_loop, print_progress, report, resolve_scenarios

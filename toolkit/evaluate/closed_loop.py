@@ -9,6 +9,12 @@ without an NMAC) and the mean flight time of the successful ones; then mean +- s
 episodes (population std). The rule engine as the "model" flies the LLM seats with the rules, so
 its row is the reference a trained model must beat.
 
+Fleet A/B: with `llm_agents="all"` every agent flies the model under test (a rule spec, an LLM
+or the rules), so two rule specs are compared as whole fleets. Episode k of every model has the
+same seed, hence the same traffic draw; every record carries a fingerprint of its drawn traffic
+(`traffic`) and its seat setting, and with two or more models the report adds the paired
+comparison of toolkit.evaluate.paired (each model against the first of its seat setting).
+
 Episodes run in a pool of processes (`workers`; an LLM and a BlueSky per worker) or in this
 process (`workers=1`). A failed episode (an exception, or a worker that died) is run once more;
 if it fails again it is reported (in the table's episode count, the Markdown's list of failed
@@ -33,16 +39,41 @@ import numpy as np
 
 from toolkit.evaluate.metrics import aggregate, table3
 from toolkit.evaluate.models import DEFAULT_RULES, ROOT, EvaluationError, ModelRef, prompt_setup
+from toolkit.evaluate.paired import METHOD as PAIRED_METHOD, markdown as paired_markdown, paired_comparison
 from toolkit.files import write_atomic, write_json
 
 SCENARIO_DIR = ROOT / "experiments" / "scenarios"
 CAPTION = ("Safety and efficiency across scenarios and models (mean ± std, for {episodes} episodes; "
-           "{llm} LLM agents per episode, the rest rule-based). Rates are NMACs/episode. L-L = NMACs between two "
+           "{seats}). Rates are NMACs/episode. L-L = NMACs between two "
            "LLM agents; L-R = NMACs between an LLM agent and a rule-based agent; All = L-L + L-R; SR = success "
            "rate of LLM agents (fraction completing without NMACs); Time = average flight time (min) of "
            "successful LLM agents. Bold: lowest NMACs (All, L-L, L-R), highest SR, and lowest Time among "
            "methods with SR >= 0.9 x SR_best for the scenario.")
+CAPTION_ALL = "every agent flies the model under test, so L-R = 0"
 REST_NAME = "rule-based"
+ALL_AGENTS = "all"              # llm_agents: every agent of every episode flies the model
+
+
+def parse_llm_agents(value: int | str) -> int | str:
+    """--llm-agents: a count of at least 1, or `all`."""
+    if isinstance(value, str) and value.strip().lower() == ALL_AGENTS:
+        return ALL_AGENTS
+    try:
+        n = int(value)
+    except (TypeError, ValueError):
+        raise EvaluationError(f"--llm-agents must be a count or 'all' (got {value!r})") from None
+    if not 1 <= n <= 1000:
+        raise EvaluationError(f"--llm-agents must be between 1 and 1000, or 'all' (got {n})")
+    return n
+
+
+def traffic_fingerprint(plans) -> str:
+    """A short hash of an episode's drawn traffic (who spawns where, when, how fast): equal for
+    every model flown on the same draw, which is what makes episodes pairable."""
+    import hashlib
+
+    text = json.dumps([[p.id, p.route_id, p.config, p.spawn_time_s, p.desired_speed_mps] for p in plans])
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 # -- scenarios -----------------------------------------------------------------------------
@@ -113,7 +144,7 @@ class Task:
     scenario_overrides: tuple
     episode: int
     seed: int
-    llm_agents: int
+    llm_agents: int | str         # a count, or ALL_AGENTS
     rest_rules: str
     snapshot: str | None = None
     snapshot_at: float | None = None   # the Figure 3 instant (s); None: the busiest one
@@ -125,6 +156,7 @@ class ClosedLoopResult:
     records: list[dict[str, Any]]
     stats: dict[str, dict[str, dict]]
     tables: dict[str, str]
+    paired: dict[str, dict[str, dict]] = field(default_factory=dict)   # toolkit.evaluate.paired
     files: dict[str, Path] = field(default_factory=dict)
 
     @property
@@ -224,11 +256,13 @@ def run_task(task: Task) -> dict[str, Any]:
         if hasattr(inner, "reset_counters"):
             inner.reset_counters()
         rest = _rest_policy(task.rest_rules, interval)
-        ids = [p.id for p in draw_agents(scenario, task.seed)]
-        mapping = assign_policies(ids, chosen, task.llm_agents, rest, task.seed)
+        drawn = draw_agents(scenario, task.seed)
+        seats = len(drawn) if task.llm_agents == ALL_AGENTS else task.llm_agents
+        mapping = assign_policies([p.id for p in drawn], chosen, seats, rest, task.seed)
         llm = {a for a, p in mapping.items() if p is chosen}
         result = run_episode(scenario, task.seed, mapping)
-        record = {**base, **episode_metrics(result, llm)}
+        record = {**base, "llm_setting": task.llm_agents, "traffic": traffic_fingerprint(drawn),
+                  **episode_metrics(result, llm)}
         record["nmacs"] = nmac_records(result, llm)
         record["decisions"] = chosen.decisions
         record["policy_seconds"] = chosen.seconds
@@ -373,13 +407,12 @@ def check_inputs(models: list[ModelRef], scenarios: dict[str, Path], overrides: 
         raise EvaluationError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}")
     if episodes < 1:
         raise EvaluationError(f"--episodes must be at least 1 (got {episodes})")
-    if llm_agents < 1:
-        raise EvaluationError(f"--llm-agents must be at least 1 (got {llm_agents})")
+    llm_agents = parse_llm_agents(llm_agents)
     loaded = {name: load_scenario(path, overrides or None) for name, path in scenarios.items()}
     for name, scen in loaded.items():
         for e in range(episodes):
             n = len(draw_agents(scen, episode_seed(seed, e)))
-            if n < llm_agents:
+            if llm_agents != ALL_AGENTS and n < llm_agents:
                 raise EvaluationError(f"scenario {name} episode {e} has {n} agents, fewer than the "
                                       f"{llm_agents} LLM agents asked for (--llm-agents)")
     for m in models:
@@ -397,13 +430,14 @@ def check_inputs(models: list[ModelRef], scenarios: dict[str, Path], overrides: 
 
 
 def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], episodes: int = 10,
-                         llm_agents: int = 10, decoder: str = "score", workers: int = 1, seed: int = 0,
+                         llm_agents: int | str = 10, decoder: str = "score", workers: int = 1, seed: int = 0,
                          out: Path | None = None, overrides: dict[str, Any] | None = None,
                          rest_rules: Path = DEFAULT_RULES, fallback_manifest: dict | None = None,
                          snapshots: bool = True, snapshot_at: float | None = None, threads: int | None = None, dtype: str = "auto",
                          batch_size: int = 64, retries: int = 1, progress: Callable[[dict], None] | None = None,
                          worker: Callable[[Task], dict] = run_task) -> ClosedLoopResult:
     check_inputs(models, scenarios, overrides or {}, episodes, llm_agents, seed, fallback_manifest, decoder)
+    llm_agents = parse_llm_agents(llm_agents)
     plans = plan_models(models, decoder, dtype, batch_size, fallback_manifest)
     out = Path(out) if out is not None else None
     if out is not None:
@@ -423,14 +457,16 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
         stats[name] = {}
         for p in plans:
             stats[name][p.label] = aggregate([r for r in records if r["scenario"] == name and r["model"] == p.label])
-    caption = CAPTION.format(episodes=episodes, llm=llm_agents)
-    tables = table3(stats, caption)
+    seats = CAPTION_ALL if llm_agents == ALL_AGENTS else f"{llm_agents} LLM agents per episode, the rest rule-based"
+    tables = table3(stats, CAPTION.format(episodes=episodes, seats=seats))
+    paired = paired_comparison(records, [p.label for p in plans], {p.label: llm_agents for p in plans}, seed)
     failed = [r for r in records if r.get("error")]
     if failed:
         tables["md"] += "\nFailed episodes (after a retry; left out of the means above):\n\n" + "".join(
             f"- {r['model']} / {r['scenario']} / episode {r['episode']} (seed {r['seed']}): {r['error']}\n"
             for r in failed)
-    result = ClosedLoopResult(records, stats, tables)
+    tables["md"] += paired_markdown(paired)
+    result = ClosedLoopResult(records, stats, tables, paired)
     if out is not None:
         for ext in ("md", "csv", "tex"):
             result.files[ext] = out / f"table3.{ext}"
@@ -442,7 +478,7 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
                                           "scenarios": {k: str(v) for k, v in scenarios.items()},
                                           "overrides": dict(ov), "episodes": episodes, "llm_agents": llm_agents,
                                           "decoder": decoder, "seed": seed, "workers": workers, "wall_s": wall,
-                                          "stats": stats})
+                                          "stats": stats, "paired": paired, "paired_method": PAIRED_METHOD})
         for t in tasks:
             if t.snapshot and Path(t.snapshot).is_file():
                 result.files[f"snapshot {t.scenario} {plans[t.model].label}"] = Path(t.snapshot)
@@ -471,5 +507,5 @@ def print_progress(record: dict) -> None:
           flush=True)
 
 
-__all__ = ["ClosedLoopResult", "ModelPlan", "Task", "declared_scenarios", "episode_metrics", "episode_seed",
-           "evaluate_closed_loop", "report", "resolve_scenarios", "run_all", "run_task", "snapshot"]
+__all__ = ["ALL_AGENTS", "ClosedLoopResult", "ModelPlan", "Task", "declared_scenarios", "episode_metrics", "episode_seed",
+           "evaluate_closed_loop", "parse_llm_agents", "report", "resolve_scenarios", "run_all", "run_task", "snapshot", "traffic_fingerprint"]

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -50,7 +50,9 @@ class EvaluationSpec(_Strict):
     scenarios: list[str] = Field(default_factory=lambda: ["A", "B", "C"], min_length=1)
     scenario_overrides: dict[str, Any] = Field(default_factory=dict, description="e.g. {traffic.per_route: 3}")
     episodes: int = Field(10, ge=1)
-    llm_agents: int = Field(10, ge=1, description="Section 6: 10 LLM agents per episode, the rest rule-based")
+    llm_agents: Annotated[int, Field(ge=1, le=1000)] | Literal["all"] = Field(
+        10, description="Section 6: 10 LLM agents per episode, the rest rule-based; all: every agent flies the "
+                        "model (fleet A/B)")
     rules: str | None = Field(None, description="rule spec of the rule-based agents (default: the shipped one)")
     seed: int = 0
     workers: int = Field(0, ge=0, description="episode processes; 0 = one per core")

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/evaluation.json
 # Section 6 on the CPU with the tiny models: Table 2 on the default dataset's test split and
 # Table 3 / Figure 3 in scenarios A, B, C, for the untrained tiny base, the SFT and GRPO runs of
 # the tiny experiments and the rule engine itself (the reference row).

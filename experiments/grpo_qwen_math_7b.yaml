@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/experiment.json
 # GRPO with LoRA on Qwen2.5-Math-7B: the settings of Sections 3.2 and 5.
 #   toolkit train grpo experiments/grpo_qwen_math_7b.yaml
 # GRPO starts from the Base model (the paper compares Base, SFT and GRPO as separate

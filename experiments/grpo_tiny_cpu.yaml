@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/experiment.json
 # The GRPO pipeline of experiments/grpo_qwen_math_7b.yaml on the tiny local model (the same
 # tiny spec and seed as sft_tiny_cpu.yaml, so the same base), on a CPU in minutes.
 #   toolkit train grpo experiments/grpo_tiny_cpu.yaml [--set max_steps=5 ...]

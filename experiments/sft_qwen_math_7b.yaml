@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/experiment.json
 # SFT with LoRA on Qwen2.5-Math-7B: the settings of Section 5 ("LLM Selection and Fine-Tuning").
 #   toolkit train sft experiments/sft_qwen_math_7b.yaml
 # Scaling out is TRL's own: `accelerate launch -m toolkit.cli train sft ...` (or a DeepSpeed

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/experiment.json
 # The SFT pipeline of experiments/sft_qwen_math_7b.yaml on a tiny model built locally: a
 # random-initialised Qwen2 (hidden 64, 2 layers) and a byte-level BPE tokenizer trained on the
 # dataset's own text, so the whole path runs on a CPU in minutes with no download.

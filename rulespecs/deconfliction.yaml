@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/rulespec.json
 # The rule-based deconfliction policy of Appendix A, as written, made precise.
 # `toolkit rules check rulespecs/deconfliction.yaml` proves it complete; `toolkit rules table`
 # prints every feasible case; `toolkit rules test` runs the examples at the bottom (the first

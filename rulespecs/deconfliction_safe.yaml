@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/rulespec.json
 # A safer variant of rulespecs/deconfliction.yaml (Appendix A as written), beside it, never a
 # silent edit: the same rules in the same order; what changes is what counts as a threat ahead.
 # Why (FINDINGS, `toolkit evaluate nmacs`): Appendix A reacts to traffic only inside the 400 m

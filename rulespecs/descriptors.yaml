@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/descriptors.json
 # Qualitative descriptors: the words the user prompt uses instead of numbers (Appendix C:
 # "very safe", "very long", "a moderately higher speed compared to the ownship").
 #

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/rewards.json
 # The GRPO reward of Section 5: r = lambda_f * r_format + lambda_a * r_action.
 # Each component is one TRL reward function (logged as rewards/<name>/mean); its weight is the
 # lambda, passed to GRPOConfig.reward_weights. `toolkit reward rulespecs/rewards.yaml

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/dataset.json
 # The shipped default dataset: small enough to build in about a minute on 2 cores.
 # `toolkit build-dataset` (no argument) builds it into out/default.
 name: frisco-default

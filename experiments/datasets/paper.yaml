@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/dataset.json
 # Paper scale (Section 4: "over 38K state-action samples"): the same pipeline as default.yaml
 # with enough episodes for ~38K samples (~1,750 samples per episode).
 name: frisco-paper

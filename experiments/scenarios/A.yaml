@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/scenario.json
 # Closed-loop scenario A (Figure 3): 5 routes, 5 agents per route, random spawn times.
 # The west merge with two of its feeders (the straight one and the northern), the whole
 # south merge, all crossing at the intersection.

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/scenario.json
 # Closed-loop scenario B (Figure 3): 5 routes, 5 agents per route, random spawn times.
 # The whole west merge, the south merge with two of its feeders (the straight one and the
 # eastern), all crossing at the intersection.

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/scenario.json
 # Closed-loop scenario C (Figure 3): 6 routes, 5 agents per route, random spawn times.
 # The densest: both merges with all three feeders each, crossing at the intersection.
 name: C

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/agents.json
 # Agent configurations of Table 1 ("Kinematic and sensing specifications for UAS
 # configurations X (strong) and Y (weak)"). Loaded by every scenario (experiments/scenarios/).
 #

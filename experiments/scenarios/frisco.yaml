@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/scenario.json
 # The dataset scenario of Section 4 ("Scenario Configurations"): per seed, 4-6 active routes
 # of the Frisco pool, 20-30 drones, configurations X and Y mixed, random spawn times.
 name: frisco

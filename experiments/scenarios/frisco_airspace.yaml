@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/airspace.json
 # Low-altitude airspace over Frisco, Texas (Section 4: "the simulation environment was
 # configured to emulate low-altitude airspace over the city of Frisco, Texas"), centred on
 # 33.15 N, 96.82 W. The paper does not publish its layout; this one has what Section 4 says

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/sim.json
 # Simulation settings shared by the Frisco scenarios. Every value the paper does not give is
 # stated here with the reason it was chosen.
 dt_s: 1.0                 # BlueSky time step. A 44.88 m/s drone moves 45 m per step, under a third

@@ -12,3 +12,4 @@ from toolkit.cli import describe  # noqa: E402,F401
 from toolkit.cli import simulate  # noqa: E402,F401
 from toolkit.cli import train  # noqa: E402,F401  (train, plot-training, reward)
 from toolkit.cli import evaluate  # noqa: E402,F401
+from toolkit.cli import schema  # noqa: E402,F401  (JSON Schemas of the declared files)

@@ -19,8 +19,9 @@ from toolkit.spec.schemas import KINDS, json_schema, model
 from toolkit.spec.source import SpecError, read_yaml, validate
 
 FIRST_LINE = re.compile(r"^# yaml-language-server: \$schema=(\S+)\n")
-SHIPPED = sorted(subprocess.run(["git", "ls-files", "*.yaml", "*.yml"], cwd=ROOT, capture_output=True, text=True,
-                                check=True).stdout.split())
+SHIPPED_FOLDERS = ("rulespecs", "experiments")     # the declared files users copy and edit (not test inputs)
+SHIPPED = sorted(subprocess.run(["git", "ls-files", "--", *(f"{d}/*.{e}" for d in SHIPPED_FOLDERS for e in ("yaml", "yml"))],
+                                cwd=ROOT, capture_output=True, text=True, check=True).stdout.split())
 runner = CliRunner()
 
 

@@ -45,7 +45,8 @@ def test_list_prints_every_bin():
      f"error: {DESCRIPTORS}:{line_of(DESCRIPTORS.read_text(), 'edges: [collision_distance_m')}: "
      "descriptors.intruder_distance.edges[1]: edges must be strictly increasing"),
     (["intruder_distance", "3", "--set", "saf_distance_m=1"],
-     f"error: {RULES}: saf_distance_m: --set saf_distance_m: no such field"),
+     f"error: {RULES}:{line_of(RULES.read_text(), 'parameters:')}: parameters: --set saf_distance_m: "
+     "no such field (did you mean 'safe_distance_m'?)"),
 ])
 def test_errors_are_one_line(args, error):
     r = runner.invoke(app, ["describe", *args, *FILES])

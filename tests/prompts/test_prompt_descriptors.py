@@ -109,8 +109,7 @@ def test_overrides_change_the_hash_only_when_they_change_something(parameters):
     ("intruder_distanc.edges[1]", "descriptors", "no such field"),
     ("intruder_distance.edgs[1]", "descriptors.intruder_distance", "no such field"),
     ("intruder_distance.edges[7]", "descriptors.intruder_distance.edges", "no such field"),
-    ("descriptors.intruder_distance", "descriptors.intruder_distance", "expected NAME.FIELD or NAME.FIELD[INDEX]"),
-    ("intruder_distance.edges[-1]", "intruder_distance.edges[-1]", "expected NAME.FIELD or NAME.FIELD[INDEX]"),
+    ("intruder_distance.edges[-1]", "intruder_distance.edges[-1]", "a key is NAME, then .NAME or [INDEX] parts"),
 ])
 def test_bad_override_keys_name_the_file_and_field(parameters, key, field, message):
     with pytest.raises(SpecError) as exc:
@@ -124,7 +123,7 @@ def test_bad_override_value_is_reported_at_the_overridden_edge(parameters):
         load_descriptors(DESCRIPTORS, parameters, {"intruder_distance.edges[1]": 100})
     assert str(exc.value) == (f"{DESCRIPTORS}:{line_of(TEXT, 'edges: [collision_distance_m')}: "
                               "descriptors.intruder_distance.edges[1]: edges must be strictly increasing: "
-                              "100 is not above collision_distance_m = 150")
+                              "100 is not above collision_distance_m = 150 (set by --set)")
 
 
 def test_split_overrides_routes_descriptor_keys():

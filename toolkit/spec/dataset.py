@@ -1,26 +1,31 @@
 """A dataset spec (experiments/datasets/*.yaml): what to simulate, how to label and render it.
 
-Paths are relative to the spec file. `--set key=value` overrides any field; the two
-mappings `rule_parameters` and `descriptor_overrides` also take new keys, so
-`--set rule_parameters.safe_distance_m=500` or
-`--set descriptor_overrides.intruder_distance.edges[1]=300` need no file edit.
+Paths are relative to the spec file. `--set key=value` overrides any field (the grammar of
+toolkit.spec.source); the two mappings `rule_parameters` and `descriptor_overrides` also take
+new keys, so `--set rule_parameters.safe_distance_m=500` (what `--param safe_distance_m=500`
+means) or `--set descriptor_overrides.intruder_distance.edges[1]=300` need no file edit.
+
+Bounds: at most MAX_EPISODES episodes and MAX_WORKERS workers; rule parameters are finite
+numbers within +-1e9 (the rule spec checks the names).
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from toolkit.spec.source import Source, SpecError, apply_overrides, read_yaml, validate
+from toolkit.spec.source import OverrideMap, Source, read_yaml, set_overrides, validate
 
-OPEN_MAPPINGS = ("rule_parameters", "descriptor_overrides")
+MAX_EPISODES = 100_000  # the paper's dataset is 40 episodes; each is a BlueSky run
+MAX_WORKERS = 1024
+PARAMETER_BOUND = 1e9
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class Splits(_Strict):
@@ -40,7 +45,7 @@ class Splits(_Strict):
 class Record(_Strict):
     configs: list[Literal["X", "Y"]] = Field(default_factory=lambda: ["X", "Y"],
                                              description="record ownships of these configurations")
-    every: int = Field(1, ge=1, description="record every n-th decision step")
+    every: int = Field(1, ge=1, le=1_000_000, description="record every n-th decision step (1..1e6)")
 
 
 class Output(_Strict):
@@ -52,18 +57,21 @@ class DatasetSpec(_Strict):
     name: str
     description: str = ""
     scenario: str
-    episodes: int = Field(ge=1)
-    seed: int = 0
+    episodes: int = Field(ge=1, le=MAX_EPISODES, description=f"1..{MAX_EPISODES}")
+    seed: int = Field(0, ge=0, lt=2**63, description="0..2**63-1")
     rules: str
-    rule_parameters: dict[str, float] = Field(default_factory=dict)
+    rule_parameters: dict[str, Annotated[float, Field(ge=-PARAMETER_BOUND, le=PARAMETER_BOUND)]] = Field(
+        default_factory=dict, description="rule parameter overrides: finite, within +-1e9")
     descriptors: str
-    descriptor_overrides: dict[str, Any] = Field(default_factory=dict)
+    descriptor_overrides: OverrideMap = Field(default_factory=dict,
+                                              description="--set keys of the descriptor file")
     templates: str
-    decision_interval_s: float | None = Field(None, gt=0, description="None: the scenario's")
+    decision_interval_s: float | None = Field(None, ge=0.05, le=3600,
+                                              description="None: the scenario's; else 0.05..3600 s")
     record: Record = Field(default_factory=Record)
     splits: Splits = Field(default_factory=Splits)
     output: Output
-    workers: int = Field(0, ge=0, description="simulation processes; 0 = one per core")
+    workers: int = Field(0, ge=0, le=MAX_WORKERS, description="simulation processes; 0 = one per core")
 
 
 class LoadedDatasetSpec:
@@ -88,13 +96,5 @@ class LoadedDatasetSpec:
 
 def load_dataset_spec(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> LoadedDatasetSpec:
     source = read_yaml(path)
-    overrides = dict(overrides or {})
-    for key in list(overrides):
-        head, _, rest = key.partition(".")
-        if head in OPEN_MAPPINGS and rest:
-            source.data.setdefault(head, {})[rest] = overrides.pop(key)
-    if overrides:
-        apply_overrides(source, overrides)
-    if not isinstance(source.data, dict):
-        raise SpecError("expected a mapping at the top level", path)
+    set_overrides(source, overrides, DatasetSpec)
     return LoadedDatasetSpec(validate(DatasetSpec, source), source)

@@ -17,39 +17,46 @@ import numbers
 import os
 import re
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from toolkit.files import sha256_text
-from toolkit.spec.source import Source, SpecError, read_yaml, validate
+from toolkit.spec.source import Source, read_yaml, set_overrides, validate
 
 Label = Annotated[str, Field(min_length=1)]
 EDGE = re.compile(r"(?:(?P<k>[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*\*\s*)?(?P<name>[A-Za-z_]\w*)")
 NAME = re.compile(r"[A-Za-z_]\w*")
-KEY = re.compile(r"[A-Za-z_]\w*(?:\.[A-Za-z_]\w*|\[\d+\])*")
 
 
 class DescriptorError(ValueError):
     """A value a descriptor cannot name: unknown descriptor, NaN, a null without `missing`."""
 
 
+EDGE_BOUND = 1e9  # |edge| and |point|: beyond any distance, speed or time a descriptor names
+Edge = Annotated[float, Field(ge=-EDGE_BOUND, le=EDGE_BOUND)]
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class DescriptorSpec(_Strict):
     quantity: str = Field(min_length=1, description="what the templates pass, e.g. intruder.distance_m")
     unit: str = Field(min_length=1)
     closed: Literal["left", "right"] = Field(description="right: bins (lo, hi]; left: bins [lo, hi)")
-    edges: list[float | str] = Field(min_length=1)
-    labels: list[Label]
-    points: dict[float, Label] = Field(default_factory=dict, description="exact values with their own word")
+    edges: list[Edge | str] = Field(min_length=1, max_length=64,
+                                    description="finite numbers within +-1e9, or rule parameters")
+    labels: list[Label] = Field(max_length=65)
+    points: dict[Edge, Label] = Field(default_factory=dict, max_length=64,
+                                      description="exact values with their own word")
     missing: Label | None = Field(None, description="the word for a null value")
     description: str = ""
 
 
 class DescriptorFile(_Strict):
+    SET_DEFAULT: ClassVar[str] = "descriptors"  # `--set intruder_distance.edges[1]=300`
+
     name: str = ""
     description: str = ""
     descriptors: dict[str, DescriptorSpec] = Field(min_length=1)
@@ -160,7 +167,10 @@ def _resolve(source: Source, loc: tuple, edge: float | str, parameters: dict[str
     if m["name"] not in parameters:
         raise source.error(loc, f"unknown parameter {m['name']!r}; the rule spec declares "
                                 f"{', '.join(sorted(parameters)) or 'none'}")
-    return float(m["k"] or 1) * parameters[m["name"]]
+    value = float(m["k"] or 1) * parameters[m["name"]]
+    if not abs(value) <= EDGE_BOUND:
+        raise source.error(loc, f"{edge} = {value:g} is outside +-{EDGE_BOUND:g}")
+    return value
 
 
 def _key(point: float) -> float | int:
@@ -201,37 +211,6 @@ def _compile(source: Source, name: str, spec: DescriptorSpec, parameters: dict[s
                       tuple(spec.labels), tuple(sorted(spec.points.items())), spec.missing)
 
 
-def _path(source: Source, key: str) -> list[str | int]:
-    """`intruder_distance.edges[1]` -> ["intruder_distance", "edges", 1], without a leading `descriptors`."""
-    path = [int(p[1:-1]) if p.startswith("[") else p for p in re.findall(r"\[\d+\]|[^.\[]+", key)]
-    path = path[1:] if path[:1] == ["descriptors"] else path
-    if not KEY.fullmatch(key) or len(path) < 2:
-        raise SpecError(f"--set {key}: expected NAME.FIELD or NAME.FIELD[INDEX], e.g. intruder_distance.edges[1]",
-                        source.file, None, key)
-    return path
-
-
-def apply_overrides(source: Source, overrides: dict[str, Any]) -> None:
-    """`{"intruder_distance.edges[1]": 300}` set in place; a leading `descriptors.` is optional.
-
-    Only existing descriptors and list items can be addressed; a descriptor may gain a field
-    (say `missing`), which validation then checks like any other.
-    """
-    for key, value in overrides.items():
-        path = _path(source, key)
-        node, loc = source.data.get("descriptors"), ("descriptors",)
-        for depth, part in enumerate(path):
-            last = depth == len(path) - 1
-            in_list = isinstance(node, list) and isinstance(part, int) and part < len(node)
-            in_dict = isinstance(node, dict) and isinstance(part, str) and (part in node or last)
-            if not (in_list or in_dict):
-                raise source.error(loc, f"--set {key}: no such field")
-            if last:
-                node[part] = value
-            else:
-                node, loc = node[part], loc + (part,)
-
-
 def split_overrides(source: Source, overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """(descriptor overrides, the rest): keys that start with `descriptors` or a descriptor's name."""
     names = set(source.data.get("descriptors") or {}) | {"descriptors"}
@@ -242,10 +221,7 @@ def split_overrides(source: Source, overrides: dict[str, Any]) -> tuple[dict[str
 def compile_descriptors(source: Source, parameters: dict[str, float],
                         overrides: dict[str, Any] | None = None) -> DescriptorSet:
     """Override, validate and resolve against the rule parameters; the hash is of the overridden data."""
-    if overrides:
-        if not isinstance(source.data.get("descriptors"), dict):
-            raise source.error(("descriptors",), "expected a mapping of descriptors")
-        apply_overrides(source, overrides)
+    set_overrides(source, overrides, DescriptorFile)
     spec = validate(DescriptorFile, source)
     compiled = {name: _compile(source, name, d, parameters) for name, d in spec.descriptors.items()}
     digest = sha256_text(json.dumps(source.data, sort_keys=True, separators=(",", ":"), default=str))

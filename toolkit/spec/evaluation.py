@@ -25,11 +25,15 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from toolkit.spec.source import Source, apply_overrides, read_yaml, validate
+from toolkit.spec.source import OverrideMap, Source, SpecError, read_yaml, set_overrides, validate
+
+MAX_EPISODES = 10_000
+MAX_AGENTS = 1_000
+MAX_SAMPLES = 10_000_000
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class ModelEntry(_Strict):
@@ -45,16 +49,18 @@ class EvaluationSpec(_Strict):
     dataset: str | None = None
     split: str = "test"
     decoder: Literal["score", "generate"] = "score"
-    limit: int | None = Field(None, gt=0, description="offline: first N samples of the split")
-    batch_size: int = Field(32, gt=0)
+    limit: int | None = Field(None, gt=0, le=MAX_SAMPLES, description="offline: first N samples of the split")
+    batch_size: int = Field(32, gt=0, le=4096)
     scenarios: list[str] = Field(default_factory=lambda: ["A", "B", "C"], min_length=1)
-    scenario_overrides: dict[str, Any] = Field(default_factory=dict, description="e.g. {traffic.per_route: 3}")
-    episodes: int = Field(10, ge=1)
-    llm_agents: int = Field(10, ge=1, description="Section 6: 10 LLM agents per episode, the rest rule-based")
+    scenario_overrides: OverrideMap = Field(default_factory=dict, description="--set keys of the scenario, "
+                                                                             "e.g. {traffic.per_route: 3}")
+    episodes: int = Field(10, ge=1, le=MAX_EPISODES)
+    llm_agents: int = Field(10, ge=1, le=MAX_AGENTS,
+                            description="Section 6: 10 LLM agents per episode, the rest rule-based")
     rules: str | None = Field(None, description="rule spec of the rule-based agents (default: the shipped one)")
-    seed: int = 0
-    workers: int = Field(0, ge=0, description="episode processes; 0 = one per core")
-    threads: int | None = Field(None, gt=0, description="torch threads per process")
+    seed: int = Field(0, ge=0, lt=2**63)
+    workers: int = Field(0, ge=0, le=1024, description="episode processes; 0 = one per core")
+    threads: int | None = Field(None, gt=0, le=1024, description="torch threads per process")
     snapshots: bool = True
     output_dir: str
 
@@ -88,18 +94,16 @@ def is_evaluation_spec(path: str | os.PathLike) -> bool:
     p = Path(path)
     if not p.is_file() or p.suffix not in (".yaml", ".yml"):
         return False
-    import yaml
     try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except yaml.YAMLError:
+        data = read_yaml(p).data
+    except SpecError:
         return False
     return isinstance(data, dict) and isinstance(data.get("models"), list)
 
 
 def load_evaluation(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> LoadedEvaluation:
     source = read_yaml(path)
-    if overrides:
-        apply_overrides(source, overrides)
+    set_overrides(source, overrides, EvaluationSpec)
     return LoadedEvaluation(validate(EvaluationSpec, source), source)
 
 

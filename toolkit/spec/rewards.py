@@ -13,6 +13,13 @@ the same action twice is not.
 
 Loading checks everything with the file and line of the offending field:
 `rulespecs/rewards.yaml:31: components[1].weight: must be a number (got 'high')`.
+
+The pattern runs on the `regex` module with a time bound (PARSE_TIMEOUT_S per completion)
+rather than on `re`: a pattern with catastrophic backtracking (`(a+)+$`) would otherwise hang a
+GRPO step for minutes. `regex` keeps Python's pattern syntax (named groups, look-arounds), which
+RE2 would not, and is a wheel on every platform. Loading also runs the pattern on PROBES, long
+adversarial texts, and refuses one that runs past the bound there; a completion that still
+runs past it at scoring time is an error, never a silent "unparseable".
 """
 
 from __future__ import annotations
@@ -20,17 +27,23 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
+
+import regex
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from pydantic_core import PydanticCustomError
 
 from toolkit.spec.rules import load_rulespec
-from toolkit.spec.source import Source, SpecError, read_yaml, validate
+from toolkit.spec.source import Source, SpecError, read_yaml, set_overrides, validate
+
+PARSE_TIMEOUT_S = 0.25  # per completion; the shipped pattern takes microseconds
+PROBE_CHARS = 4_000  # length of the adversarial probe texts run when the spec loads
+WEIGHT_BOUND = 1e6
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 def _number(v: Any) -> Any:
@@ -40,7 +53,7 @@ def _number(v: Any) -> Any:
 
 
 class ParserSpec(_Strict):
-    pattern: str = Field(r"\b(?P<action>{actions})\b",
+    pattern: str = Field(r"\b(?P<action>{actions})\b", max_length=4_096,
                          description="regex; '{actions}' is replaced by the vocabulary joined by '|'; "
                                      "the group 'action' (or the first group, or the whole match) is the action")
     vocabulary: list[str] | None = Field(None, description="actions to recognise; default: the rule spec's actions")
@@ -49,10 +62,12 @@ class ParserSpec(_Strict):
 
 
 class ComponentSpec(_Strict):
+    SET_DEFAULT: ClassVar[str] = "params"  # `--set format.gamma=3` is components[format].params.gamma
+
     name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$",
                       description="identifier; TRL logs the component as rewards/<name>/mean")
     kind: str
-    weight: float
+    weight: float = Field(ge=-WEIGHT_BOUND, le=WEIGHT_BOUND, description="finite, within +-1e6")
     params: dict[str, Any] = Field(default_factory=dict)
     description: str = ""
 
@@ -63,11 +78,17 @@ class ComponentSpec(_Strict):
 
 
 class RewardSpec(_Strict):
+    SET_DEFAULT: ClassVar[str] = "components"  # `--set format.weight=2` names a component
+
     name: str
     description: str = ""
     rulespec: str = Field(description="rule spec path, relative to this file (action vocabulary, rule engine)")
     parser: ParserSpec = Field(default_factory=ParserSpec)
-    components: list[ComponentSpec] = Field(min_length=1)
+    components: list[ComponentSpec] = Field(min_length=1, max_length=64)
+
+
+class ParserTimeout(ValueError):
+    """The parser pattern ran past its time bound on one text."""
 
 
 class ActionParser:
@@ -78,9 +99,26 @@ class ActionParser:
         self.aliases = {k.lower(): v.lower() for k, v in (aliases or {}).items()}
         words = sorted(set(self.vocabulary) | set(self.aliases), key=len, reverse=True)
         self.source_pattern = pattern
-        self.regex = re.compile(pattern.replace("{actions}", "|".join(re.escape(w) for w in words)), re.IGNORECASE)
+        self.regex = regex.compile(pattern.replace("{actions}", "|".join(re.escape(w) for w in words)),
+                                   regex.IGNORECASE | regex.VERSION0)
 
-    def _word(self, m: re.Match) -> str:
+    def matches(self, text: str) -> list:
+        """Every match, within PARSE_TIMEOUT_S (a ParserTimeout past it)."""
+        try:
+            return list(self.regex.finditer(text or "", timeout=PARSE_TIMEOUT_S))
+        except TimeoutError:
+            raise ParserTimeout(f"the action parser pattern {self.source_pattern!r} ran past {PARSE_TIMEOUT_S} s "
+                                f"on a {len(text)}-character text (catastrophic backtracking?)") from None
+
+    def probe(self) -> None:
+        """Run the pattern on long adversarial texts: a catastrophic one fails here, when the spec loads."""
+        words = self.vocabulary + list(self.aliases)
+        for text in ("a" * PROBE_CHARS, " " * PROBE_CHARS, "ab" * (PROBE_CHARS // 2),
+                     (" ".join(words) + " ") * (PROBE_CHARS // (len(" ".join(words)) + 1)) + "!",
+                     "x" * (PROBE_CHARS - 1) + "!", "\n" * PROBE_CHARS):
+            self.matches(text)
+
+    def _word(self, m) -> str:
         if "action" in self.regex.groupindex:
             return m.group("action")
         return m.group(1) if self.regex.groups else m.group(0)
@@ -88,7 +126,7 @@ class ActionParser:
     def findall(self, text: str) -> list[str]:
         """Every action named, in order, as canonical (lower-case vocabulary) words."""
         out = []
-        for m in self.regex.finditer(text or ""):
+        for m in self.matches(text):
             word = (self._word(m) or "").lower()
             word = self.aliases.get(word, word)
             if word in self.vocabulary:
@@ -103,7 +141,7 @@ class ActionParser:
         """The response text for every action, made from one response (e.g. the target) by replacing
         the action it names, keeping its capitalisation: 'The recommended action is: Hold.' ->
         {'accelerate': '... Accelerate.', 'hold': '... Hold.', 'decelerate': '... Decelerate.'}."""
-        matches = [m for m in self.regex.finditer(template)
+        matches = [m for m in self.matches(template)
                    if self.aliases.get(self._word(m).lower(), self._word(m).lower()) in self.vocabulary]
         if not matches:
             raise ValueError(f"the response {template!r} names no action the parser knows")
@@ -146,8 +184,11 @@ class CompiledRewardSpec:
             raise source.error(("parser", "pattern"), "the pattern must contain '{actions}'")
         try:
             self.parser = ActionParser(spec.parser.pattern, vocab, spec.parser.aliases)
-        except re.error as exc:
+            self.parser.probe()
+        except regex.error as exc:
             raise source.error(("parser", "pattern"), f"not a valid regex: {exc}") from None
+        except ParserTimeout as exc:
+            raise source.error(("parser", "pattern"), str(exc)) from None
         self.components = []
         names = set()
         for i, c in enumerate(spec.components):
@@ -191,33 +232,8 @@ def load_rewardspec(path: str | os.PathLike, overrides: dict[str, Any] | None = 
     """Read, override and check a reward spec. `--set` keys name a component first:
     `format.weight=2`, `format.gamma=3` (a param), or a top-level field (`parser.pattern=...`)."""
     source = read_yaml(path)
-    for key, value in (overrides or {}).items():
-        _override(source, key, value)
-    spec = validate(RewardSpec, source)
-    compiled = CompiledRewardSpec(spec, source)
-    return compiled
+    set_overrides(source, overrides, RewardSpec)
+    return CompiledRewardSpec(validate(RewardSpec, source), source)
 
 
-def _override(source: Source, key: str, value: Any) -> None:
-    parts = key.split(".")
-    data = source.data
-    comps = data.get("components") if isinstance(data, dict) else None
-    byname = {c.get("name"): c for c in comps or [] if isinstance(c, dict)}
-    if parts[0] in byname and len(parts) == 2:
-        comp = byname[parts[0]]
-        if parts[1] in ComponentSpec.model_fields:
-            comp[parts[1]] = value
-        else:
-            comp.setdefault("params", {})[parts[1]] = value
-        return
-    node = data
-    for part in parts[:-1]:
-        if not isinstance(node, dict) or part not in node:
-            raise SpecError(f"--set {key}: no such field or component", source.file, None, key)
-        node = node[part]
-    if not isinstance(node, dict):
-        raise SpecError(f"--set {key}: no such field", source.file, None, key)
-    node[parts[-1]] = value
-
-
-__all__ = ["ActionParser", "CompiledRewardSpec", "ComponentSpec", "RewardSpec", "load_rewardspec"]
+__all__ = ["ActionParser", "ParserTimeout", "CompiledRewardSpec", "ComponentSpec", "RewardSpec", "load_rewardspec"]

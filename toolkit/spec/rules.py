@@ -11,24 +11,27 @@ import ast
 import copy
 import math
 import os
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from toolkit.spec.expr import BOOL, MAX_LITERAL, MAX_NODES, NUM, ExprError, Expr, Scope, parse
 from toolkit.spec.observation import ACTIONS, Observation
-from toolkit.spec.source import Source, SpecError, apply_overrides, read_yaml, validate
+from toolkit.spec.source import Source, SpecError, read_yaml, set_overrides, validate
+
+PARAMETER_BOUND = 1e9  # |value| of a rule parameter: beyond any distance, speed or time the rules compare
 
 
 MAX_INLINED = 10 * MAX_NODES  # syntax nodes of one condition with its features written out
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class Parameter(_Strict):
-    value: float
+    value: float = Field(ge=-PARAMETER_BOUND, le=PARAMETER_BOUND,
+                         description="a finite number within +-1e9 (an override of it too)")
     unit: str
     description: str = ""
     source: str = ""
@@ -64,9 +67,16 @@ class Rule(_Strict):
     _text = field_validator("when", mode="before")(_condition_text)
 
 
+class Given(_Strict):
+    """An example's observation: ownship fields and intruders, merged over `examples.defaults`."""
+
+    ownship: dict[str, Any] = Field(default_factory=dict)
+    intruders: list[dict[str, Any]] = Field(default_factory=list, max_length=2)
+
+
 class Example(_Strict):
     name: str
-    given: dict[str, Any]
+    given: Given
     expect: str
     rule: str | None = None
 
@@ -78,6 +88,8 @@ class Examples(_Strict):
 
 
 class RuleSpec(_Strict):
+    SET_DEFAULT: ClassVar[str] = "parameters"  # `--set safe_distance_m=800` is parameters.safe_distance_m
+
     name: str
     description: str = ""
     actions: list[str] = Field(default_factory=lambda: list(ACTIONS))
@@ -154,8 +166,8 @@ class CompiledSpec:
     def _example(self, i: int, ex: Example) -> tuple[Example, Observation]:
         defaults = self.spec.examples.defaults
         given = copy.deepcopy(ex.given)
-        own = {**defaults.get("ownship", {}), **given.get("ownship", {})}
-        intr = [{**defaults.get("intruder", {}), **x} for x in given.get("intruders", [])]
+        own = {**defaults.get("ownship", {}), **given.ownship}
+        intr = [{**defaults.get("intruder", {}), **x} for x in given.intruders]
         loc = ("examples", "cases", i)
         if ex.expect not in self.spec.actions:
             raise self.source.error(loc + ("expect",), f"action {ex.expect!r} is not in the action set")
@@ -173,8 +185,7 @@ class CompiledSpec:
 def load_rulespec(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> CompiledSpec:
     """Read, override (`--set name=value` targets parameters first), validate and check a rule spec."""
     source = read_yaml(path)
-    if overrides:
-        apply_overrides(source, overrides, section="parameters")
+    set_overrides(source, overrides, RuleSpec)
     spec = validate(RuleSpec, source)
     if not set(spec.actions) <= set(ACTIONS) and spec.actions:
         unknown = sorted(set(spec.actions) - set(ACTIONS))

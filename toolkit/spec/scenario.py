@@ -7,6 +7,11 @@ settings (time step, decision interval, NMAC thresholds with their source, time 
 Each file is validated on its own Source, so an error names the file that holds the bad
 value, its line and its field; checks that span files (a route the airspace lacks, more
 agents than spawn slots) name the scenario file.
+
+Every number is finite and bounded (see each field's description), so an override such as
+`traffic.min_headway_s=1e-300` or `sim.dt_s=1e-9` is refused when it loads instead of
+allocating gigabytes or looping forever: dt in [0.05, 10] s, at most MAX_STEPS time steps
+per episode, at most MAX_DRONES drones.
 """
 
 from __future__ import annotations
@@ -17,18 +22,23 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Annotated, Any, ClassVar, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from toolkit.spec.observation import ConfigId, WaypointType  # the Observation schema's domains
-from toolkit.spec.source import Source, SpecError, apply_overrides, read_yaml, validate
+from toolkit.spec.source import Source, SpecError, read_yaml, set_overrides, validate
 
 FT = 0.3048
+MAX_DRONES = 1_000        # agents in one episode
+MAX_STEPS = 200_000       # time steps in one episode (time_cap_s / dt_s)
+MAX_TIME_S = 86_400.0     # one day: spawn windows, decision intervals, time caps
+MAX_SPEED_MPS = 300.0     # far above any small drone
+MAX_DISTANCE_M = 100_000.0
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 def not_below(v: float, info: ValidationInfo, low: str) -> float:
@@ -40,8 +50,8 @@ def not_below(v: float, info: ValidationInfo, low: str) -> float:
 
 
 class Range(_Strict):
-    min: float
-    max: float
+    min: float = Field(ge=-1e9, le=1e9)
+    max: float = Field(ge=-1e9, le=1e9)
 
     @field_validator("max")
     @classmethod
@@ -50,8 +60,8 @@ class Range(_Strict):
 
 
 class IntRange(Range):
-    min: int = Field(ge=0)
-    max: int = Field(ge=0)
+    min: int = Field(ge=0, le=MAX_DRONES)
+    max: int = Field(ge=0, le=MAX_DRONES)
 
 
 # -- agents.yaml ---------------------------------------------------------------------
@@ -61,10 +71,11 @@ class Configuration(_Strict):
     description: str = ""
     display_type: str = Field(min_length=1, description="model name shown in observations and prompts")
     bluesky_type: str = Field(min_length=1, description="BlueSky/OpenAP aircraft type used for CRE")
-    min_speed_mps: float = Field(ge=0)
-    max_speed_mps: float = Field(gt=0)
-    accel_mps2: float = Field(gt=0, description="magnitude of one accelerate/decelerate action")
-    sensing_range_m: float = Field(gt=0)
+    min_speed_mps: float = Field(ge=0, le=MAX_SPEED_MPS, description="0..300 m/s")
+    max_speed_mps: float = Field(gt=0, le=MAX_SPEED_MPS, description="up to 300 m/s")
+    accel_mps2: float = Field(gt=0, le=100, description="magnitude of one accelerate/decelerate action, "
+                                                        "up to 100 m/s2")
+    sensing_range_m: float = Field(gt=0, le=MAX_DISTANCE_M, description="up to 100 km")
     desired_speed_mps: Range = Field(description="each drone's desired speed is drawn from this range")
 
     @field_validator("max_speed_mps")
@@ -82,6 +93,8 @@ class Configuration(_Strict):
 
 
 class AgentsFile(_Strict):
+    SET_DEFAULT: ClassVar[str] = "configurations"  # `--set agents.X.max_speed_mps=40`
+
     configurations: dict[ConfigId, Configuration] = Field(min_length=1)
 
 
@@ -98,13 +111,13 @@ class Airspace(_Strict):
 
     name: str
     description: str = ""
-    altitude_ft: float = Field(gt=0, le=10000)
+    altitude_ft: float = Field(gt=0, le=10000, description="up to 10,000 ft")
     max_turn_deg: float = Field(gt=0, le=180, description="the largest heading change a route may make at "
                                                           "a waypoint (feeders join at shallow angles)")
     bottleneck_radius_m: float = Field(600, gt=0, le=10000, description="NMAC forensics: within this distance "
                                                                        "of a waypoint an NMAC is 'at' it")
-    waypoints: dict[str, Waypoint] = Field(min_length=2)
-    routes: dict[str, list[str]] = Field(min_length=1)
+    waypoints: dict[str, Waypoint] = Field(min_length=2, max_length=10_000)
+    routes: dict[str, list[str]] = Field(min_length=1, max_length=10_000)
 
     @property
     def altitude_m(self) -> float:
@@ -141,16 +154,18 @@ class Airspace(_Strict):
 
 # -- sim settings ----------------------------------------------------------------------
 class Threshold(_Strict):
-    value: float = Field(gt=0, le=100000)
+    value: float = Field(gt=0, le=MAX_DISTANCE_M, description="a distance in m, up to 100 km")
     source: str = Field(min_length=1, description="where the value comes from")
 
 
 class SimSettings(_Strict):
-    dt_s: float = Field(gt=0, le=60, description="BlueSky time step")
-    decision_interval_s: float = Field(gt=0, le=600, description="time between policy decisions")
+    dt_s: float = Field(ge=0.05, le=10, description="BlueSky time step, 0.05..10 s")
+    decision_interval_s: float = Field(ge=0.05, le=600, description="time between policy decisions, "
+                                                                     "0.05..600 s")
     nmac_horizontal_m: Threshold
     nmac_vertical_m: Threshold
-    time_cap_s: float = Field(gt=0, le=86400, description="the episode ends here even if drones are still flying")
+    time_cap_s: float = Field(gt=0, le=MAX_TIME_S, description="the episode ends here even if drones are still "
+                                                               f"flying; up to one day and {MAX_STEPS} steps")
     on_nmac: Literal["remove", "continue"] = Field(
         "remove", description="remove: both drones of an NMAC leave the airspace at once (their flight ends, "
                               "unsuccessful); continue: they fly on")
@@ -170,6 +185,14 @@ class SimSettings(_Strict):
             raise ValueError(f"must be a whole number of time steps (dt_s = {dt:g})")
         return v
 
+    @field_validator("time_cap_s")
+    @classmethod
+    def _steps(cls, v: float, info: ValidationInfo) -> float:
+        dt = info.data.get("dt_s")
+        if dt and v / dt > MAX_STEPS:
+            raise ValueError(f"{v:g} s at dt_s = {dt:g} is {v / dt:.0f} steps; at most {MAX_STEPS}")
+        return v
+
     @property
     def decision_steps(self) -> int:
         return round(self.decision_interval_s / self.dt_s)
@@ -177,16 +200,18 @@ class SimSettings(_Strict):
 
 # -- the scenario file -------------------------------------------------------------------
 class RouteDraw(_Strict):
-    pool: list[str] = Field(min_length=1, description="routes of the airspace to draw from")
+    pool: list[str] = Field(min_length=1, max_length=10_000, description="routes of the airspace to draw from")
     count: IntRange = Field(description="how many routes fly; min = max = len(pool) flies them all")
 
 
 class Traffic(_Strict):
     total: Optional[IntRange] = Field(None, description="agents in all, drawn per seed")
-    per_route: Optional[int] = Field(None, ge=1, description="agents on every active route")
-    config_mix: dict[ConfigId, float] = Field(min_length=1, description="relative weight of each configuration")
-    spawn_window_s: Range = Field(description="first and last possible spawn time")
-    min_headway_s: float = Field(gt=0, description="spawns on one route are at least this far apart")
+    per_route: Optional[int] = Field(None, ge=1, le=MAX_DRONES, description="agents on every active route")
+    config_mix: dict[ConfigId, Annotated[float, Field(ge=0, le=1e6)]] = Field(
+        min_length=1, description="relative weight of each configuration, 0..1e6")
+    spawn_window_s: Range = Field(description="first and last possible spawn time, within 0..86400 s")
+    min_headway_s: float = Field(ge=0.5, le=MAX_TIME_S, description="spawns on one route are at least this far "
+                                                                    "apart, 0.5..86400 s")
 
     @model_validator(mode="after")
     def _one_count(self) -> "Traffic":
@@ -206,6 +231,8 @@ class Traffic(_Strict):
     def _window(cls, v: Range) -> Range:
         if v.min < 0:
             raise ValueError("spawn times start at 0 or later")
+        if v.max > MAX_TIME_S:
+            raise ValueError(f"spawn times end within {MAX_TIME_S:g} s (one day)")
         return v
 
     @property
@@ -249,31 +276,34 @@ class Scenario:
                 "routes": self.routes.model_dump(), "traffic": self.traffic.model_dump()}
 
 
-_SECTIONS = {"agents": "configurations", "airspace": None, "sim": None}
+_PART_MODELS = {"agents": AgentsFile, "airspace": Airspace, "sim": SimSettings}
 
 
 def load_scenario(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> Scenario:
     """Load a scenario and the files it names; `overrides` keys are dotted, e.g.
     `traffic.per_route`, `sim.dt_s`, `sim.nmac_horizontal_m` or `agents.X.max_speed_mps`."""
     source = read_yaml(path)
-    parts = {"agents": None, "airspace": None, "sim": None}
-    if isinstance(source.data, dict):
-        for key in parts:
-            ref = source.data.get(key)
-            if not isinstance(ref, str):
-                raise source.error((key,), "expected the path of a YAML file")
-            ref_path = Path(source.file).parent / ref
-            if not ref_path.is_file():
-                raise source.error((key,), f"file not found: {ref_path}")
-            parts[key] = read_yaml(ref_path)
+    if not isinstance(source.data, dict):
+        raise source.error((), f"expected a mapping at the top level, got {type(source.data).__name__}")
+    parts: dict[str, Source] = {}
+    for key in _PART_MODELS:
+        ref = source.data.get(key)
+        if not isinstance(ref, str):
+            raise source.error((key,), "expected the path of a YAML file")
+        ref_path = Path(source.file).parent / ref
+        if not ref_path.is_file():
+            raise source.error((key,), f"file not found: {ref_path}")
+        parts[key] = read_yaml(ref_path)
     by_part: dict[str | None, dict[str, Any]] = {}
     for key, value in (overrides or {}).items():
         head, _, rest = key.partition(".")
         target = head if head in parts and rest else None
         by_part.setdefault(target, {})[rest if target else key] = value
     for target, items in by_part.items():
-        apply_overrides(parts[target] if target else source, items,
-                        section=_SECTIONS.get(target) if target else None)
+        if target:
+            set_overrides(parts[target], items, _PART_MODELS[target])
+        else:
+            set_overrides(source, items, ScenarioFile)
 
     scen = validate(ScenarioFile, source)
     agents = validate(AgentsFile, parts["agents"])

@@ -10,8 +10,9 @@ from typing import Optional
 import typer
 
 from toolkit.cli import app
-from toolkit.cli.common import Set, friendly
+from toolkit.cli.common import Param, Set, friendly, rule_parameters
 from toolkit.spec.source import SpecError, parse_overrides
+
 
 class Executor(str, Enum):
     process = "process"
@@ -21,12 +22,19 @@ class Executor(str, Enum):
 DEFAULT_SPEC = Path(__file__).resolve().parents[2] / "experiments" / "datasets" / "default.yaml"
 
 
+def _dataset_overrides(spec: Path, sets, params) -> dict:
+    """`--set` fields of the dataset spec; `--param NAME=VALUE` is `--set rule_parameters.NAME=VALUE`."""
+    return {**parse_overrides(sets, spec),
+            **{f"rule_parameters.{k}": v for k, v in rule_parameters(params, spec).items()}}
+
+
 @app.command("build-dataset")
 @friendly
 def build_dataset(spec: Optional[Path] = typer.Argument(None, help="dataset spec (default: the shipped default)"),
                   out: Optional[Path] = typer.Option(None, help="output folder (default: the spec's output.dir)"),
-                  set_: Optional[list[str]] = Set,
-                  workers: Optional[int] = typer.Option(None, help="simulation processes (default: all cores)"),
+                  set_: Optional[list[str]] = Set, param: Optional[list[str]] = Param,
+                  workers: Optional[int] = typer.Option(None, min=1, max=1024,
+                                                        help="simulation processes (default: all cores)"),
                   executor: Executor = typer.Option(Executor.process, help="where episodes run"),
                   address: Optional[str] = typer.Option(None, help="Ray cluster address (with --executor ray)"),
                   quiet: bool = typer.Option(False, help="no progress bar")):
@@ -34,8 +42,10 @@ def build_dataset(spec: Optional[Path] = typer.Argument(None, help="dataset spec
     from toolkit.dataset.build import build
 
     spec = spec or DEFAULT_SPEC
-    result = build(spec, parse_overrides(set_), out, workers, progress=not quiet, executor=executor.value,
-                   address=address)
+    if out is not None and out.exists() and not out.is_dir():
+        raise SpecError("is a file; --out is a folder", out)
+    result = build(spec, _dataset_overrides(spec, set_, param), out, workers, progress=not quiet,
+                   executor=executor.value, address=address)
     counts = ", ".join(f"{k} {v}" for k, v in result.counts.items())
     typer.echo(f"wrote {result.out}: {counts} samples ({result.simulated} episodes simulated, "
                f"{result.reused} reused) in {result.timing['total_s']:.1f} s")
@@ -45,18 +55,21 @@ def build_dataset(spec: Optional[Path] = typer.Argument(None, help="dataset spec
 @friendly
 def render(spec: Path = typer.Argument(..., help="dataset spec (its output folder must be built)"),
            index: int = typer.Option(0, help="row index within the split"), split: str = "train",
-           set_: Optional[list[str]] = Set):
+           set_: Optional[list[str]] = Set, param: Optional[list[str]] = Param):
     """Print one rendered sample (system, user, response), rendered afresh from its stored observation."""
     from datasets import load_from_disk
 
     from toolkit.dataset.build import Plan
     from toolkit.spec.observation import Observation
 
-    plan = Plan(spec, parse_overrides(set_))
+    plan = Plan(spec, _dataset_overrides(spec, set_, param))
     folder, renderer = plan.out, plan.renderer
     if not (folder / "dataset_dict.json").is_file():
         raise SpecError(f"no built dataset in {folder}: run `toolkit build-dataset {spec}` first")
-    rows = load_from_disk(str(folder))[split]
+    splits = load_from_disk(str(folder))
+    if split not in splits:
+        raise SpecError(f"--split {split}: no such split; the dataset has {', '.join(splits)}", folder)
+    rows = splits[split]
     if not 0 <= index < len(rows):
         raise SpecError(f"index {index} out of range: split {split!r} has {len(rows)} rows")
     row = rows[index]
@@ -69,10 +82,23 @@ def render(spec: Path = typer.Argument(..., help="dataset spec (its output folde
 @app.command()
 @friendly
 def relabel(dataset: Path, rules: Optional[Path] = None, templates: Optional[Path] = None,
-            descriptors: Optional[Path] = None, out: Optional[Path] = None,
-            set_: Optional[list[str]] = typer.Option(None, "--set", help="rule parameter: name=value")):
+            descriptors: Optional[Path] = None, out: Optional[Path] = None, param: Optional[list[str]] = Param,
+            set_: Optional[list[str]] = typer.Option(None, "--set", hidden=True)):
     """New labels and prompts from the stored raw observations, without re-simulating."""
     from toolkit.dataset.relabel import relabel as run
+    from toolkit.spec.rules import load_rulespec
 
-    manifest = run(dataset, out, rules, descriptors, templates, rule_parameters=parse_overrides(set_))
+    if set_:
+        raise SpecError("relabel reads no spec file to --set; rule parameters are --param NAME=VALUE", dataset)
+    if out is not None and out.exists() and not out.is_dir():
+        raise SpecError("is a file; --out is a folder", out)
+    manifest_path = dataset / "manifest.json"
+    if not manifest_path.is_file():
+        raise SpecError("not a toolkit dataset (no manifest.json)", dataset)
+    built = json.loads(manifest_path.read_text(encoding="utf-8"))
+    rules_path = Path(rules or (built.get("spec") or {}).get("rules") or "")
+    params = rule_parameters(param, rules_path)
+    if params:
+        load_rulespec(rules_path, params)  # an undeclared name fails here, with a did-you-mean
+    manifest = run(dataset, out, rules, descriptors, templates, rule_parameters=params)
     typer.echo(f"relabelled {out or dataset}: " + json.dumps(manifest["counts"]))

@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from toolkit.cli import app
-from toolkit.cli.common import Set, friendly
+from toolkit.cli.common import Param, Set, friendly, rule_parameters
 from toolkit.spec.descriptors import DescriptorSet, compile_descriptors, split_overrides
 from toolkit.spec.rules import load_rulespec
 from toolkit.spec.source import parse_overrides, read_yaml
@@ -35,13 +35,16 @@ def describe(name: Optional[str] = typer.Argument(None, help="descriptor, e.g. i
              value: Optional[str] = typer.Argument(None, help="a number, inf, or null for a missing value"),
              descriptors: Path = typer.Option(Path("rulespecs/descriptors.yaml"), help="descriptor spec"),
              rules: Path = typer.Option(Path("rulespecs/deconfliction.yaml"), help="rule spec (edge parameters)"),
-             set_: Optional[list[str]] = Set, list_: bool = typer.Option(False, "--list", help="every bin")):
+             set_: Optional[list[str]] = Set, param: Optional[list[str]] = Param,
+             list_: bool = typer.Option(False, "--list", help="every bin")):
     """The word a value gets in the prompt and the bin it falls in.
 
-    --set intruder_distance.edges[1]=300 changes a descriptor; other keys go to the rule spec.
+    --set intruder_distance.edges[1]=300 changes a descriptor; --param safe_distance_m=250 a rule
+    parameter (a --set key that names no descriptor goes to the rule spec too).
     """
     source = read_yaml(descriptors)
-    mine, rest = split_overrides(source, parse_overrides(set_))
+    mine, rest = split_overrides(source, parse_overrides(set_, descriptors))
+    rest = {**rest, **{f"parameters.{k}": v for k, v in rule_parameters(param, rules).items()}}
     compiled = compile_descriptors(source, load_rulespec(rules, rest).parameters, mine)
     if list_:
         typer.echo(_table(compiled), nl=False)

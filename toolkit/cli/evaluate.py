@@ -67,9 +67,10 @@ def offline(models: list[str] = typer.Argument(..., help=MODELS_HELP),
             split: Optional[str] = typer.Option(None, help="split to score [default: test]"),
             decoder: Optional[str] = typer.Option(None, help="score (constrained) | generate (greedy, 10 tokens) "
                                                              "[default: score]"),
-            limit: Optional[int] = typer.Option(None, help="first N samples only"),
-            batch_size: Optional[int] = typer.Option(None, help="prompts per forward pass [default: 32]"),
-            threads: Optional[int] = typer.Option(None, help="torch CPU threads"),
+            limit: Optional[int] = typer.Option(None, min=1, help="first N samples only"),
+            batch_size: Optional[int] = typer.Option(None, min=1, max=4096,
+                                                     help="prompts per forward pass [default: 32]"),
+            threads: Optional[int] = typer.Option(None, min=1, max=1024, help="torch CPU threads"),
             out: Optional[Path] = typer.Option(None, help="output folder [default: the spec's output_dir/offline, "
                                                           "else out/evaluate/offline]")):
     """Table 2: accuracy, per-class and macro precision/recall/F1, confusion matrix, invalid answers and
@@ -96,19 +97,22 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
                 scenarios: Optional[list[str]] = typer.Option(None, "--scenarios",
                                                               help="declared names (A B C) or scenario files "
                                                                    "[default: A B C]"),
-                episodes: Optional[int] = typer.Option(None, help="episodes per scenario and model [default: 10]"),
-                llm_agents: Optional[int] = typer.Option(None, "--llm-agents",
+                episodes: Optional[int] = typer.Option(None, min=1, max=10_000,
+                                                       help="episodes per scenario and model [default: 10]"),
+                llm_agents: Optional[int] = typer.Option(None, "--llm-agents", min=1, max=1_000,
                                                          help="agents per episode flying the model; the rest fly "
                                                               "the rules [default: 10]"),
                 decoder: Optional[str] = typer.Option(None, help="score | generate [default: score]"),
-                workers: Optional[int] = typer.Option(None, help="episode processes, an LLM each; 1 = in this "
+                workers: Optional[int] = typer.Option(None, min=0, max=1024,
+                                                      help="episode processes, an LLM each; 1 = in this "
                                                                  "process; 0 = one per core [default: 0]"),
-                seed: Optional[int] = typer.Option(None, help="draws every episode's traffic and LLM seats"),
+                seed: Optional[int] = typer.Option(None, min=0, max=2**63 - 1,
+                                                   help="draws every episode's traffic and LLM seats"),
                 dataset: Optional[Path] = typer.Option(None, help="dataset whose manifest renders the prompts of "
                                                                   "models without a training manifest (bases)"),
                 rules: Optional[Path] = typer.Option(None, help="rule spec of the rule-based agents"),
                 set_: Optional[list[str]] = Set,
-                threads: Optional[int] = typer.Option(None, help="torch CPU threads per process"),
+                threads: Optional[int] = typer.Option(None, min=1, max=1024, help="torch CPU threads per process"),
                 snapshots: bool = typer.Option(True, help="Figure 3 snapshot per scenario and model"),
                 at: Optional[float] = typer.Option(None, "--at", min=0, max=86400,
                                                    help="the snapshot's instant in seconds [default: the one "
@@ -129,7 +133,7 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
     scen = resolve_scenarios(names, base_dir=spec.base if spec else None)
     data = dataset or (spec.path(s.dataset) if s and s.dataset else None)
     fallback = read_dataset_manifest(data) if data else None
-    overrides = {**(s.scenario_overrides if s else {}), **parse_overrides(set_)}
+    overrides = {**(s.scenario_overrides if s else {}), **parse_overrides(set_, "--set (scenario)")}
     n_workers = _pick(workers, s.workers if s else None, 0) or default_workers()
     n_threads = _pick(threads, s.threads if s else None, None)
     _threads(n_threads)

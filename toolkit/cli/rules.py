@@ -12,13 +12,14 @@ from typing import Optional
 import typer
 
 from toolkit.cli import app
-from toolkit.cli.common import Set, friendly, output
+from toolkit.cli.common import Param, Set, friendly, output, output_path, rule_parameters
 from toolkit.rules import EngineError, load_engine
 from toolkit.rules.analysis import MAX_CELLS, TIMEOUT_S, EncodingMismatch, NotProved, table_rows
 from toolkit.rules.analysis import check as check_spec, table as decision_table
 from toolkit.spec.observation import Observation, json_schema
 from toolkit.spec.source import SpecError, parse_overrides
 
+MAX_OBSERVATION_BYTES = 1 << 30  # an observations file, read whole
 rules_app = typer.Typer(no_args_is_help=True, help="Validate, analyse, test and run rule specs.")
 app.add_typer(rules_app, name="rules")
 
@@ -33,16 +34,27 @@ class TableFormat(str, Enum):
     csv = "csv"
 
 
-def _engine(spec: Path, sets, seed: int = 0, engine: EngineName = EngineName.native):
-    return load_engine(spec, parse_overrides(sets), seed=seed, engine=engine.value)
+def _overrides(spec: Path, sets, params) -> dict:
+    """`--set` fields of the rule spec (a bare name is a parameter) and `--param` parameters."""
+    return {**parse_overrides(sets, spec), **{f"parameters.{k}": v for k, v in rule_parameters(params, spec).items()}}
+
+
+def _engine(spec: Path, sets, params, seed: int = 0, engine: EngineName = EngineName.native):
+    return load_engine(spec, _overrides(spec, sets, params), seed=seed, engine=engine.value)
 
 
 def read_observations(path: Path) -> list[Observation]:
     """Observations from a JSON Lines file; a bad line names the file and line."""
     if not path.is_file():
         raise SpecError("file not found", path)
+    if path.stat().st_size > MAX_OBSERVATION_BYTES:
+        raise SpecError(f"larger than {MAX_OBSERVATION_BYTES} bytes", path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"not UTF-8 text (byte {exc.start})", path) from None
     out = []
-    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+    for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         try:
@@ -56,6 +68,7 @@ def read_observations(path: Path) -> list[Observation]:
 Timeout = typer.Option(TIMEOUT_S, "--timeout", min=0.001, max=86_400,
                        help="seconds for the whole analysis; a question the solver cannot settle in its "
                             "share is reported unknown (exit 3)")
+Seed = typer.Option(0, min=0, max=2**63 - 1, help="seed of coin()")
 NOT_PROVED, INTERNAL = 3, 70
 
 
@@ -66,10 +79,11 @@ def _internal(exc: EncodingMismatch):
 
 @rules_app.command()
 @friendly
-def check(spec: Path, set_: Optional[list[str]] = Set, seed: int = 0, timeout: float = Timeout):
+def check(spec: Path, set_: Optional[list[str]] = Set, param: Optional[list[str]] = Param, seed: int = Seed,
+          timeout: float = Timeout):
     """Prove the spec complete and consistent (z3): gaps, overlaps under UNIQUE, rules that never
     decide, overrides that never fire, unreachable actions. Exit 0 proved, 1 findings, 3 not proved."""
-    engine = _engine(spec, set_, seed)
+    engine = _engine(spec, set_, param, seed)
     try:
         report = check_spec(engine, timeout)
     except EncodingMismatch as exc:
@@ -92,12 +106,14 @@ def check(spec: Path, set_: Optional[list[str]] = Set, seed: int = 0, timeout: f
 
 @rules_app.command()
 @friendly
-def table(spec: Path, set_: Optional[list[str]] = Set, format: TableFormat = TableFormat.markdown,
-          output_: Optional[str] = typer.Option(None, "--output", "-o"), seed: int = 0, timeout: float = Timeout,
+def table(spec: Path, set_: Optional[list[str]] = Set, param: Optional[list[str]] = Param,
+          format: TableFormat = TableFormat.markdown,
+          output_: Optional[str] = typer.Option(None, "--output", "-o"), seed: int = Seed, timeout: float = Timeout,
           max_cells: int = typer.Option(MAX_CELLS, min=1, max=1_000_000, help="refuse bigger tables")):
     """The complete decision table, proven: every satisfiable combination of the atomic predicates
     (true, false or - missing) with the rule, the override and the action. Exit 3 if not proved."""
-    engine = _engine(spec, set_, seed)
+    output_path(output_)
+    engine = _engine(spec, set_, param, seed)
     try:
         result = decision_table(engine, timeout, max_cells)
     except EncodingMismatch as exc:
@@ -129,15 +145,18 @@ class DiffFormat(str, Enum):
 @rules_app.command("diff")
 @friendly
 def diff_command(old: Path, new: Path, format: DiffFormat = DiffFormat.md,
-                 set_: Optional[list[str]] = typer.Option(None, "--set", help="override a parameter of NEW only: "
+                 set_: Optional[list[str]] = typer.Option(None, "--set", help="override a field of NEW only: "
                                                           "key=value (diff a spec against itself with a new value)"),
-                 output_: Optional[str] = typer.Option(None, "--output", "-o"), seed: int = 0,
+                 param: Optional[list[str]] = typer.Option(None, "--param", help="override a rule parameter of "
+                                                           "NEW only: NAME=VALUE"),
+                 output_: Optional[str] = typer.Option(None, "--output", "-o"), seed: int = Seed,
                  timeout: float = Timeout):
     """Which observations OLD and NEW decide differently (z3, each with a witness), and the
     declared changes by name. Exit 0 same, 1 different, 2 error, 3 not proved."""
     from toolkit.rules.diff import diff, render
 
-    engines = _engine(old, None, seed), _engine(new, set_, seed)
+    output_path(output_)
+    engines = _engine(old, None, None, seed), _engine(new, set_, param, seed)
     try:
         report = diff(*engines, timeout)
     except EncodingMismatch as exc:
@@ -156,30 +175,36 @@ class ImpactFormat(str, Enum):
 @friendly
 def impact_command(old: Path, new: Path, dataset: Path = typer.Option(..., "--dataset", help="a built dataset folder"),
                    format: ImpactFormat = ImpactFormat.md,
-                   set_: Optional[list[str]] = typer.Option(None, "--set", help="override a parameter of NEW only"),
+                   set_: Optional[list[str]] = typer.Option(None, "--set", help="override a field of NEW only"),
+                   param: Optional[list[str]] = typer.Option(None, "--param", help="override a rule parameter of "
+                                                             "NEW only: NAME=VALUE"),
                    output_: Optional[str] = typer.Option(None, "--output", "-o")):
     """How the dataset's stored labels move from OLD to NEW (no simulation): the confusion matrix,
     the rules involved, example rows, and NEW's determinability ceiling."""
     from toolkit.dataset.impact import impact, render
 
-    output(render(impact(old, new, dataset, parse_overrides(set_)), format.value), output_)
+    output_path(output_)
+    output(render(impact(old, new, dataset, _overrides(new, set_, param)), format.value), output_)
 
 
 @rules_app.command()
 @friendly
 def decide(spec: Path, input: Path = typer.Option(..., "--input", "-i", help="observations, JSON Lines"),
            output_: Optional[str] = typer.Option(None, "--output", "-o", help="decisions, JSON Lines"),
-           engine: EngineName = EngineName.native, set_: Optional[list[str]] = Set, seed: int = 0):
+           engine: EngineName = EngineName.native, set_: Optional[list[str]] = Set,
+           param: Optional[list[str]] = Param, seed: int = Seed):
     """One decision per observation, in input order: action, rule_id, selected, override_id."""
-    decisions = _engine(spec, set_, seed, engine).decide_batch(read_observations(input))
+    output_path(output_)
+    decisions = _engine(spec, set_, param, seed, engine).decide_batch(read_observations(input))
     output("".join(json.dumps(d.to_dict()) + "\n" for d in decisions), output_)
 
 
 @rules_app.command()
 @friendly
-def test(spec: Path, set_: Optional[list[str]] = Set, engine: EngineName = EngineName.native, seed: int = 0):
+def test(spec: Path, set_: Optional[list[str]] = Set, param: Optional[list[str]] = Param,
+         engine: EngineName = EngineName.native, seed: int = Seed):
     """Run the spec's examples: each given observation must get the expected action (and rule)."""
-    eng = _engine(spec, set_, seed, engine)
+    eng = _engine(spec, set_, param, seed, engine)
     failed = 0
     for ex, obs in eng.compiled.examples:
         expected = f"expected {ex.expect}{' by ' + ex.rule if ex.rule else ''}"
@@ -202,10 +227,12 @@ def test(spec: Path, set_: Optional[list[str]] = Set, engine: EngineName = Engin
 @rules_app.command()
 @friendly
 def explain(spec: Path, input: Path = typer.Option(..., "--input", "-i"), index: Optional[int] = None,
-            set_: Optional[list[str]] = Set, seed: int = 0):
+            set_: Optional[list[str]] = Set, param: Optional[list[str]] = Param, seed: int = Seed):
     """Which features and rule conditions held for each observation, and why that rule fired."""
-    eng = _engine(spec, set_, seed)
+    eng = _engine(spec, set_, param, seed)
     observations = read_observations(input)
+    if index is not None and not 0 <= index < len(observations):
+        raise SpecError(f"--index {index} is out of range: the file has {len(observations)} observations", input)
     chosen = range(len(observations)) if index is None else [index]
     for k in chosen:
         info = eng.explain(observations[k])

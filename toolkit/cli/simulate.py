@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from toolkit.cli import app
-from toolkit.cli.common import Set, friendly
+from toolkit.cli.common import Param, Set, friendly, output_path, rule_parameters
 from toolkit.spec.source import parse_overrides
 
 DEFAULT_RULES = Path(__file__).resolve().parents[2] / "rulespecs" / "deconfliction.yaml"
@@ -17,13 +17,14 @@ DEFAULT_RULES = Path(__file__).resolve().parents[2] / "rulespecs" / "deconflicti
 @app.command()
 @friendly
 def simulate(scenario: Path = typer.Argument(..., help="scenario YAML, e.g. experiments/scenarios/A.yaml"),
-             seed: int = typer.Option(0, help="draws the episode's routes, spawns, configurations, speeds"),
+             seed: int = typer.Option(0, min=0, max=2**63 - 1,
+                                      help="draws the episode's routes, spawns, configurations, speeds"),
              policy: Optional[Path] = typer.Option(None, help="rule spec flying every drone (default: the "
                                                    "shipped rulespecs/deconfliction.yaml)"),
              constant_speed: bool = typer.Option(False, "--constant-speed",
                                                  help="fly the no-deconfliction baseline instead of rules"),
              set_: Optional[list[str]] = Set,
-             param: Optional[list[str]] = typer.Option(None, "--param", help="rule parameter: name=value"),
+             param: Optional[list[str]] = Param,
              plot: Optional[Path] = typer.Option(None, help="write a Figure 3-style snapshot PNG"),
              at: Optional[float] = typer.Option(None, "--at", min=0, max=86400,
                                                 help="the snapshot's instant in seconds [default: the one with "
@@ -37,9 +38,14 @@ def simulate(scenario: Path = typer.Argument(..., help="scenario YAML, e.g. expe
 
     if constant_speed and policy:
         raise ValueError("give --policy or --constant-speed, not both")
-    scen = load_scenario(scenario, parse_overrides(set_))
+    if constant_speed and param:
+        raise ValueError("--param sets rule parameters; --constant-speed flies no rules")
+    for path in (plot, scn, out):
+        output_path(path)
+    scen = load_scenario(scenario, parse_overrides(set_, scenario))
+    rules = policy or DEFAULT_RULES
     pol = ConstantSpeedPolicy() if constant_speed else \
-        rule_policy(policy or DEFAULT_RULES, scen.sim.decision_interval_s, parse_overrides(param), seed=seed)
+        rule_policy(rules, scen.sim.decision_interval_s, rule_parameters(param, rules), seed=seed)
     result = run_episode(scen, seed, pol)
     typer.echo(report(result.summary()))
     if plot:

@@ -10,6 +10,7 @@ import typer
 
 from toolkit.cli import app
 from toolkit.cli.common import Set, friendly
+from toolkit.spec.experiment import load_experiment
 from toolkit.spec.source import parse_overrides
 
 train_app = typer.Typer(no_args_is_help=True, help="Fine-tune with LoRA from an experiment file (TRL + peft).")
@@ -27,23 +28,27 @@ def _report(metrics: dict) -> None:
 @friendly
 def sft(experiment: Path, set_: Optional[list[str]] = Set):
     """Supervised fine-tuning (TRL SFTTrainer, loss on the completion only), then validation accuracy."""
+    overrides = parse_overrides(set_, experiment)
+    load_experiment(experiment, overrides, "sft")  # a bad file or --set fails before TRL is imported (~20 s)
     from toolkit.train import train_sft
-    _report(train_sft(experiment, parse_overrides(set_)))
+    _report(train_sft(experiment, overrides))
 
 
 @train_app.command()
 @friendly
 def grpo(experiment: Path, set_: Optional[list[str]] = Set):
     """GRPO (TRL GRPOTrainer) with the experiment's reward spec, one reward function per component."""
+    overrides = parse_overrides(set_, experiment)
+    load_experiment(experiment, overrides, "grpo")  # a bad file or --set fails before TRL is imported (~20 s)
     from toolkit.train import train_grpo
-    _report(train_grpo(experiment, parse_overrides(set_)))
+    _report(train_grpo(experiment, overrides))
 
 
 @app.command("plot-training")
 @friendly
 def plot_training(runs: list[Path] = typer.Argument(..., help="run folders (output_dir of `toolkit train`)"),
                   out: Optional[Path] = typer.Option(None, "--out", "-o", help="PNG (default RUN/training_curves.png)"),
-                  smooth: int = typer.Option(1, help="moving-average window over logged steps")):
+                  smooth: int = typer.Option(1, min=1, max=100_000, help="moving-average window over logged steps")):
     """SFT loss and GRPO reward curves (with each reward component) from log_history.json."""
     from toolkit.train.plot import plot_training as plot
     typer.echo(str(plot(runs, out, smooth)))
@@ -59,7 +64,7 @@ def reward(spec: Path, completion: str = typer.Option(..., "--completion", "-c",
     """Score one completion with every component of a reward spec and print the weighted total."""
     from toolkit.rewards import compile_rewards
 
-    rewards = compile_rewards(spec, parse_overrides(set_))
+    rewards = compile_rewards(spec, parse_overrides(set_, spec))
     if observation and observation.startswith("@"):
         observation = Path(observation[1:]).read_text(encoding="utf-8").strip()
     if action is not None and action.lower() not in rewards.parser.vocabulary:

@@ -18,7 +18,9 @@ WaypointType = Literal["Route", "Merge", "Intersection"]  # the airspace's waypo
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # a NaN or inf is an error naming its field, never a value that silently changes decisions. No
+    # range bounds beyond the declared ones: toolkit.rules.smt encodes exactly this domain
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class Aircraft(_Strict):

@@ -99,6 +99,14 @@ class _BoundedLoader(yaml.SafeLoader):
         super().__init__(stream)
         self.file, self.depth = file, 0
 
+    def fetch_flow_collection_start(self, TokenClass):
+        """Stop at the bracket past MAX_DEPTH: PyYAML's scanner would otherwise keep up to 1,024
+        open brackets as candidate keys and rescan them for each new token."""
+        if self.flow_level >= MAX_DEPTH:
+            mark = self.get_mark()
+            raise SpecError(f"nesting deeper than {MAX_DEPTH} levels", self.file, mark.line + 1)
+        super().fetch_flow_collection_start(TokenClass)
+
     def compose_node(self, parent, index):
         self.depth += 1
         try:
@@ -110,54 +118,70 @@ class _BoundedLoader(yaml.SafeLoader):
             self.depth -= 1
 
 
+def _expanded_size(root: yaml.Node, file: str) -> None:
+    """Refuse a node graph that expands (aliases followed) to more than MAX_NODES values, or that
+    contains itself; memoised per node, so a billion laughs is refused without being expanded."""
+    sizes: dict[int, int] = {}
+    active: set[int] = set()
+
+    def size(node: yaml.Node) -> int:
+        if id(node) in sizes:
+            return sizes[id(node)]
+        if id(node) in active:
+            raise SpecError("recursive alias: a value contains itself", file, node.start_mark.line + 1)
+        active.add(id(node))
+        children = node.value if isinstance(node, yaml.SequenceNode) else \
+            [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else []
+        total = 1 + sum(size(child) for child in children)
+        active.discard(id(node))
+        if total > MAX_NODES:
+            raise SpecError(f"expands to more than {MAX_NODES} values (aliases followed): refusing to build",
+                            file, node.start_mark.line + 1)
+        sizes[id(node)] = total
+        return total
+
+    size(root)
+
+
 class _Builder:
-    """Builds plain data from a composed node graph, counting values with aliases expanded."""
+    """Builds plain data from a composed node graph (checked by `_expanded_size` first)."""
 
     def __init__(self, file: str):
-        self.file, self.nodes, self.lines = file, 0, {}
-        self.active: set[int] = set()  # node ids on the current path: a repeat is a recursive alias
+        self.file, self.lines = file, {}
+        self.constructor = yaml.constructor.SafeConstructor()
 
     def fail(self, node: yaml.Node, message: str, loc: Loc) -> SpecError:
         return SpecError(message, self.file, node.start_mark.line + 1, dotted(loc) or None)
 
     def build(self, node: yaml.Node, loc: Loc) -> Any:
-        self.nodes += 1
-        if self.nodes > MAX_NODES:
-            raise self.fail(node, f"more than {MAX_NODES} values (aliases expanded): refusing to build", loc)
         self.lines.setdefault(loc, node.start_mark.line + 1)
         if node.tag not in _TAGS:
             raise self.fail(node, f"tag {node.tag!r} is not allowed: specs are plain YAML "
                                   "(mappings, lists, strings, numbers, booleans, null)", loc)
         if isinstance(node, yaml.ScalarNode):
             return self.scalar(node, loc)
-        if id(node) in self.active:
-            raise self.fail(node, "recursive alias: a value contains itself", loc)
-        self.active.add(id(node))
-        try:
-            if isinstance(node, yaml.SequenceNode):
-                return [self.build(v, loc + (i,)) for i, v in enumerate(node.value)]
-            out: dict[Any, Any] = {}
-            for key_node, value_node in node.value:
-                if not isinstance(key_node, yaml.ScalarNode):
-                    raise self.fail(key_node, "a key must be a plain scalar, not a list or a mapping "
-                                              "(`? [a, b]` keys are not allowed)", loc)
-                if key_node.tag == "tag:yaml.org,2002:merge":
-                    raise self.fail(key_node, "merge keys (<<) are not supported: write the fields out", loc)
-                key = self.scalar(key_node, loc)
-                if key in out:
-                    raise self.fail(key_node, f"duplicate key {key!r}", loc + (key,))
-                self.lines[loc + (key,)] = key_node.start_mark.line + 1
-                out[key] = self.build(value_node, loc + (key,))
-            return out
-        finally:
-            self.active.discard(id(node))
+        if isinstance(node, yaml.SequenceNode):
+            return [self.build(v, loc + (i,)) for i, v in enumerate(node.value)]
+        out: dict[Any, Any] = {}
+        for key_node, value_node in node.value:
+            if not isinstance(key_node, yaml.ScalarNode):
+                raise self.fail(key_node, "a key must be a plain scalar, not a list or a mapping "
+                                          "(`? [a, b]` keys are not allowed)", loc)
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                raise self.fail(key_node, "merge keys (<<) are not supported: write the fields out", loc)
+            key = self.scalar(key_node, loc)
+            if key in out:
+                raise self.fail(key_node, f"duplicate key {key!r}", loc + (key,))
+            self.lines[loc + (key,)] = key_node.start_mark.line + 1
+            out[key] = self.build(value_node, loc + (key,))
+        return out
 
     def scalar(self, node: yaml.ScalarNode, loc: Loc) -> Any:
         """A scalar through SafeLoader's own resolvers (ints, floats, bools, nulls); dates stay text."""
         if node.tag == "tag:yaml.org,2002:timestamp":
             return node.value
         try:
-            value = yaml.SafeLoader("").construct_object(node, deep=True)
+            value = self.constructor.construct_object(node, deep=True)
         except (ValueError, yaml.YAMLError) as exc:
             raise self.fail(node, f"bad {node.tag.rsplit(':', 1)[-1]} {node.value[:40]!r}: {exc}", loc) from None
         if isinstance(value, float) and not math.isfinite(value):
@@ -177,8 +201,11 @@ def parse_yaml(text: str, file: str = "<string>") -> Source:
         raise SpecError(f"malformed YAML: {problem}", file, mark.line + 1 if mark else None) from None
     finally:
         loader.dispose()
+    if node is None:
+        return Source({}, {}, file)
+    _expanded_size(node, file)
     builder = _Builder(file)
-    data = {} if node is None else builder.build(node, ())
+    data = builder.build(node, ())
     return Source(data, builder.lines, file)
 
 

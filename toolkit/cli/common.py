@@ -68,10 +68,16 @@ def rule_parameters(items: Optional[list[str]], rules: Any) -> dict[str, Any]:
 
 
 def output_path(path: Optional[str | Path]) -> Optional[Path]:
-    """Refuse an output file that is a folder, before any work is done."""
-    if path is not None and Path(path).is_dir():
+    """Refuse an output file that is a folder, or lies under a file, before any work is done."""
+    if path is None:
+        return None
+    path = Path(path)
+    if path.is_dir():
         raise SpecError("is a folder; give a file path", path)
-    return Path(path) if path is not None else None
+    parent = next((p for p in path.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise SpecError(f"{parent} is a file, not a folder", path)
+    return path
 
 
 def output(text: str, path: Optional[str | Path]) -> None:

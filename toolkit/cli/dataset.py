@@ -65,13 +65,13 @@ def render(spec: Path = typer.Argument(..., help="dataset spec (its output folde
     plan = Plan(spec, _dataset_overrides(spec, set_, param))
     folder, renderer = plan.out, plan.renderer
     if not (folder / "dataset_dict.json").is_file():
-        raise SpecError(f"no built dataset in {folder}: run `toolkit build-dataset {spec}` first")
+        raise SpecError(f"no built dataset here: run `toolkit build-dataset {spec}` first", folder)
     splits = load_from_disk(str(folder))
     if split not in splits:
         raise SpecError(f"--split {split}: no such split; the dataset has {', '.join(splits)}", folder)
     rows = splits[split]
     if not 0 <= index < len(rows):
-        raise SpecError(f"index {index} out of range: split {split!r} has {len(rows)} rows")
+        raise SpecError(f"--index {index} is out of range: split {split!r} has {len(rows)} rows", folder)
     row = rows[index]
     text = renderer.render(Observation.model_validate_json(row["observation"]), row["action"])
     typer.echo(f"# {split}[{index}] episode {row['episode']} step {row['step']} agent {row['agent_id']}: "

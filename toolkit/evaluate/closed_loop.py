@@ -48,13 +48,13 @@ REST_NAME = "rule-based"
 # -- scenarios -----------------------------------------------------------------------------
 def declared_scenarios(folder: Path = SCENARIO_DIR) -> dict[str, Path]:
     """Scenario files of the shipped folder by name (files with routes and traffic, not sim/airspace)."""
-    import yaml
+    from toolkit.spec.source import SpecError, read_yaml
 
     out = {}
     for f in sorted(folder.glob("*.yaml")):
         try:
-            data = yaml.safe_load(f.read_text())
-        except yaml.YAMLError:
+            data = read_yaml(f).data
+        except SpecError:
             continue
         if isinstance(data, dict) and "routes" in data and "traffic" in data:
             out[str(data.get("name", f.stem))] = f

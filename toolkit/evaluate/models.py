@@ -110,11 +110,12 @@ def _run_rewards(run: Path) -> Path | None:
     f = run / "experiment.yaml"
     if not f.is_file():
         return None
-    import yaml
+    from toolkit.spec.source import SpecError, read_yaml
     try:
-        path = (yaml.safe_load(f.read_text()) or {}).get("rewards")
-    except yaml.YAMLError:
+        data = read_yaml(f).data
+    except SpecError:
         return None
+    path = data.get("rewards") if isinstance(data, dict) else None
     return Path(path) if path and Path(path).is_file() else None
 
 
@@ -228,10 +229,10 @@ def resolve_model(item: str, base_dir: Path | None = None) -> ModelRef:
 def _is_rulespec(p: Path) -> bool:
     if not p.is_file():
         return False
-    import yaml
+    from toolkit.spec.source import SpecError, read_yaml
     try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError:
+        data = read_yaml(p).data  # bounded: a hostile file is not a rule spec, and costs no memory
+    except SpecError:
         return False
     return isinstance(data, dict) and "rules" in data and "stage" not in data and "models" not in data
 

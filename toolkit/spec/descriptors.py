@@ -213,7 +213,8 @@ def _compile(source: Source, name: str, spec: DescriptorSpec, parameters: dict[s
 
 def split_overrides(source: Source, overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """(descriptor overrides, the rest): keys that start with `descriptors` or a descriptor's name."""
-    names = set(source.data.get("descriptors") or {}) | {"descriptors"}
+    declared = source.data.get("descriptors") if isinstance(source.data, dict) else None
+    names = set(declared if isinstance(declared, dict) else ()) | {"descriptors"}
     mine = {k: v for k, v in overrides.items() if re.split(r"[.\[]", k, 1)[0] in names}
     return mine, {k: v for k, v in overrides.items() if k not in mine}
 

@@ -8,8 +8,9 @@ Every input is hostile, so loading is bounded: a file is at most `MAX_FILE_BYTES
 text; nesting is at most `MAX_DEPTH` levels deep; at most `MAX_NODES` values are built,
 aliases expanded (a 475-byte "billion laughs" stops here within milliseconds); a recursive
 alias, a non-scalar key (`? [a, b]`), a merge key (`<<`), a local or Python tag (`!foo`) and
-a non-finite number (`.nan`, `.inf`, `1e999`) are errors with their line. Timestamps such as
-`2020-01-01` stay text: no spec field holds a date.
+a non-finite number (`.nan`, `.inf`, `1e999`) are errors with their line. `1e-3` is a float
+(YAML 1.2), not YAML 1.1's string. Timestamps such as `2020-01-01` stay text: no spec field
+holds a date.
 
 `--set KEY=VALUE` (`set_overrides`): KEY is `name(.name|[index])*`, VALUE a YAML scalar or
 flow collection, read with the same bounds. The key is walked through the spec *model*, so an
@@ -99,7 +100,7 @@ class _BoundedLoader(yaml.SafeLoader):
         super().__init__(stream)
         self.file, self.depth = file, 0
 
-    def fetch_flow_collection_start(self, TokenClass):
+    def fetch_flow_collection_start(self, TokenClass):  # noqa: N803 (PyYAML's name)
         """Stop at the bracket past MAX_DEPTH: PyYAML's scanner would otherwise keep up to 1,024
         open brackets as candidate keys and rescan them for each new token."""
         if self.flow_level >= MAX_DEPTH:
@@ -141,6 +142,12 @@ def _expanded_size(root: yaml.Node, file: str) -> None:
         return total
 
     size(root)
+
+
+# YAML 1.2 floats without a dot (`1e-300`, `5E3`) are floats, not the strings YAML 1.1 makes them,
+# so that every number in a spec meets the same finite check and model bounds
+_BoundedLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
 
 
 class _Builder:

@@ -1,0 +1,2 @@
+# a binary scalar
+name: !!binary aGVsbG8=

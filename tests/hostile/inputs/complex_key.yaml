@@ -1,0 +1,4 @@
+# a list as a mapping key
+name: x
+? [a, b]
+: 1

@@ -1,0 +1,3 @@
+# an overflowing float
+name: x
+value: 1e999

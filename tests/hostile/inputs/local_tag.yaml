@@ -1,0 +1,2 @@
+# a local tag
+name: !foo bar

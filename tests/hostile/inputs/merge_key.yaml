@@ -1,0 +1,4 @@
+# a merge key
+base: &base {a: 1}
+name:
+  <<: *base

@@ -1,0 +1,3 @@
+# a NaN
+name: x
+value: .nan

@@ -1,0 +1,2 @@
+# an anchor whose value contains its own alias
+name: &loop [1, *loop]

@@ -1,0 +1,3 @@
+# a list where a mapping is expected
+- name: x
+- name: y

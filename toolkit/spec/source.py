@@ -245,7 +245,7 @@ def validate(model: type[M], source: Source, context: dict | None = None) -> M:
         err = exc.errors()[0]
         loc = tuple(err["loc"])
         msg = err["msg"]
-        if err["type"] == "extra_forbid" or err["type"] == "extra_forbidden":
+        if err["type"] == "extra_forbidden":
             msg = "unknown field"
         elif "input" in err and err["type"] not in ("missing",) and not isinstance(err["input"], (dict, list)):
             msg = f"{msg} (got {str(err['input'])[:80]!r})" if isinstance(err["input"], str) \
@@ -386,7 +386,7 @@ def _set_one(source: Source, key: str, parts: list, value: Any, model: type[Base
         part = parts[k]
         ann = _pick(ann, node, False)
         kind = _kind(ann)
-        if kind == "model":
+        if kind == "model" and isinstance(node, dict):
             fields = list(ann.model_fields)
             default = getattr(ann, "SET_DEFAULT", None)
             if part not in ann.model_fields and default and isinstance(part, str):

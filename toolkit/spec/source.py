@@ -285,9 +285,7 @@ def parse_overrides(items: list[str] | None, file: str | os.PathLike | None = No
         key = key.strip()
         if not sep or not key:
             raise SpecError(f"--set expects KEY=VALUE, got {item[:80]!r}", where)
-        if not KEY.fullmatch(key):
-            raise SpecError(f"--set {key[:80]}: a key is NAME, then .NAME or [INDEX] parts, e.g. "
-                            "traffic.per_route or intruder_distance.edges[1]", where, None, key[:80])
+        split_key(key, where)
         if len(text) > MAX_SET_BYTES:
             raise SpecError(f"--set {key}: value longer than {MAX_SET_BYTES} bytes", where, None, key)
         try:
@@ -301,8 +299,8 @@ def parse_overrides(items: list[str] | None, file: str | os.PathLike | None = No
 def split_key(key: str, file: str | None = None) -> list[str | int]:
     """`a.b[1].c` -> ["a", "b", 1, "c"]."""
     if not KEY.fullmatch(key):
-        raise SpecError(f"--set {key}: a key is NAME, then .NAME or [INDEX] parts, e.g. "
-                        "traffic.per_route or intruder_distance.edges[1]", file, None, key)
+        raise SpecError(f"--set {key[:80]}: a key is NAME, then .NAME or [INDEX] parts, e.g. "
+                        "traffic.per_route or intruder_distance.edges[1]", file, None, key[:80])
     return [int(m[1]) if m[1] is not None else m[2] for m in _PART.finditer(key)]
 
 
@@ -320,7 +318,7 @@ def _is_model(ann: Any) -> bool:
 
 
 def _kind(ann: Any) -> str:
-    """'model', 'dict', 'overrides', 'list' or 'leaf' (a scalar, or Any)."""
+    """'model', 'dict' (a mapping or TypedDict), 'overrides', 'list', 'any' (open nested data) or 'leaf'."""
     if _is_model(ann):
         return "model"
     if ann is _OverrideKeys:

@@ -277,13 +277,20 @@ def test_missing_values_follow_three_valued_logic(tmp_path, shipped):
         assert durable.decide(obs) == native.decide(obs), intruders
     # no intruders: `not (x < 100)` and `x != 7` with x missing are missing (three-valued logic)
     assert native.hits(Observation.model_validate({"ownship": own})) == ["d"]
-    nan_own = Observation.model_validate({"ownship": {**own, "speed_mps": float("nan")}})
+    # the Observation schema refuses NaN and inf; the engines must still agree on one built without checks
+    with pytest.raises(ValueError, match="finite"):
+        Observation.model_validate({"ownship": {**own, "speed_mps": float("nan")}})
+    checked = Observation.model_validate({"ownship": own})
+
+    def unchecked(**fields) -> Observation:
+        return Observation.model_construct(ownship=checked.ownship.model_copy(update=fields), intruders=[])
+
+    nan_own = unchecked(speed_mps=float("nan"))
     assert _outcome(shipped[1], nan_own) == _outcome(shipped[0], nan_own) == EngineError  # a gap in both
-    nan_desired = Observation.model_validate({"ownship": {**own, "desired_speed_mps": float("nan"),
-                                                          "dist_to_next_wpt_m": 100.0}})
+    nan_desired = unchecked(desired_speed_mps=float("nan"), dist_to_next_wpt_m=100.0)
     assert shipped[1].decide(nan_desired) == shipped[0].decide(nan_desired)
     with pytest.raises(ValueError, match="infinite"):
-        shipped[1].decide(Observation.model_validate({"ownship": {**own, "speed_mps": math.inf}}))
+        shipped[1].decide(unchecked(speed_mps=math.inf))
     durable.close()
 
 
@@ -317,8 +324,11 @@ def test_numbers_durable_cannot_parse_are_encoded_exactly(request, shipped):
     native, durable = shipped
     own, intr = (native.compiled.spec.examples.defaults[k] for k in ("ownship", "intruder"))
     for speed, dist in ((1e-9, 1e-9), (3e-300, 1e17), (30.0, 2.5e-8)):
-        obs = Observation.model_validate({"ownship": {**own, "speed_mps": speed, "dist_to_next_wpt_m": dist},
-                                          "intruders": [{**intr, "distance_m": dist, "speed_mps": speed}]})
+        # built without the schema's checks: 1e17 m is past its distance bound (1e8 m), not past the engines'
+        checked = Observation.model_validate({"ownship": own, "intruders": [intr]})
+        obs = Observation.model_construct(
+            ownship=checked.ownship.model_copy(update={"speed_mps": speed, "dist_to_next_wpt_m": dist}),
+            intruders=[checked.intruders[0].model_copy(update={"distance_m": dist, "speed_mps": speed})])
         assert durable.decide(obs) == native.decide(obs) and durable.hits(obs) == native.hits(obs)
     path = request.config.rootpath / "rulespecs" / "deconfliction.yaml"
     sets = {"collision_distance_m": 1e-7, "safe_distance_m": 2.5e-5}

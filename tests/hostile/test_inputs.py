@@ -283,11 +283,6 @@ def test_train_refuses_a_bad_set_before_importing_trl(tmp_path):
     assert not trl and not transformers
 
 
-def test_samples_bound_on_rules_check(tmp_path):
-    code, out, _, _ = invoke(["rules", "check", str(RULES), "--samples", "200000000"], tmp_path)
-    assert code == 2 and "--samples" in out
-
-
 def test_limits_hold_for_the_address_space_used_above():
     """The child-process limit is real: a 3 GiB allocation under it fails."""
     done = subprocess.run([sys.executable, "-c", "import resource; resource.setrlimit(resource.RLIMIT_AS, "

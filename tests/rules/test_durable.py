@@ -324,11 +324,8 @@ def test_numbers_durable_cannot_parse_are_encoded_exactly(request, shipped):
     native, durable = shipped
     own, intr = (native.compiled.spec.examples.defaults[k] for k in ("ownship", "intruder"))
     for speed, dist in ((1e-9, 1e-9), (3e-300, 1e17), (30.0, 2.5e-8)):
-        # built without the schema's checks: 1e17 m is past its distance bound (1e8 m), not past the engines'
-        checked = Observation.model_validate({"ownship": own, "intruders": [intr]})
-        obs = Observation.model_construct(
-            ownship=checked.ownship.model_copy(update={"speed_mps": speed, "dist_to_next_wpt_m": dist}),
-            intruders=[checked.intruders[0].model_copy(update={"distance_m": dist, "speed_mps": speed})])
+        obs = Observation.model_validate({"ownship": {**own, "speed_mps": speed, "dist_to_next_wpt_m": dist},
+                                          "intruders": [{**intr, "distance_m": dist, "speed_mps": speed}]})
         assert durable.decide(obs) == native.decide(obs) and durable.hits(obs) == native.hits(obs)
     path = request.config.rootpath / "rulespecs" / "deconfliction.yaml"
     sets = {"collision_distance_m": 1e-7, "safe_distance_m": 2.5e-5}

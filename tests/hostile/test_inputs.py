@@ -191,14 +191,19 @@ def test_nan_observation_is_refused_with_its_line(tmp_path):
 
 
 def test_explain_index_out_of_range(tmp_path):
-    from toolkit.prompts.probes import probes
-
-    obs = tmp_path / "obs.jsonl"
-    obs.write_text("".join(o.model_dump_json() + "\n" for o in probes()))
+    obs = _observations(tmp_path)
     assert_refused(["rules", "explain", str(RULES), "-i", str(obs), "--index", "3"], tmp_path, str(obs),
                    "--index 3 is out of range: the file has 3 observations")
     code, out, _, _ = invoke(["rules", "explain", str(RULES), "-i", str(obs), "--index", "2"], tmp_path)
     assert code == 0 and out.startswith("# observation 2"), out
+
+
+def _observations(folder: Path) -> Path:
+    from toolkit.prompts.probes import probes
+
+    path = folder / "obs.jsonl"
+    path.write_text("".join(o.model_dump_json() + "\n" for o in probes()))
+    return path
 
 
 @pytest.mark.parametrize("target", ["folder", "under_a_file"])
@@ -210,8 +215,9 @@ def test_output_that_is_a_folder_or_under_a_file(tmp_path, target):
         path, names = out, f"{out}: is a folder"
     else:
         out.write_text("a file")
-        path, names = out / "table.md", f"{out / 'table.md'}: {out} is a file, not a folder"
-    assert_refused(["rules", "table", str(RULES), "-o", str(path)], tmp_path, names)
+        path, names = out / "decisions.jsonl", f"{out / 'decisions.jsonl'}: {out} is a file, not a folder"
+    assert_refused(["rules", "decide", str(RULES), "-i", str(_observations(tmp_path)), "-o", str(path)],
+                   tmp_path, names)
 
 
 @pytest.mark.parametrize("code, words", [(errno.ENOSPC, "No space left on device"),
@@ -237,9 +243,11 @@ def test_write_errors_are_one_line_and_leave_no_temp_file(tmp_path, monkeypatch,
         def write(self, data):
             raise OSError(code, os.strerror(code), str(target))
 
-    target = tmp_path / "table.md"
+    target = tmp_path / "decisions.jsonl"
+    observations = _observations(tmp_path)
     monkeypatch.setattr(files.os, "fdopen", Failing)
-    out = assert_refused(["rules", "table", str(RULES), "-o", str(target)], tmp_path, f"{target}: {words}")
+    out = assert_refused(["rules", "decide", str(RULES), "-i", str(observations), "-o", str(target)], tmp_path,
+                         f"{target}: {words}")
     assert out.strip() == f"error: {target}: {words}"
 
 

@@ -213,3 +213,10 @@ def test_relabel_param_is_checked_and_set_is_refused_with_a_hint(tmp_path):
     code, out = _run(["relabel", str(dataset), "--param", "safe_distance_m=.nan"])
     assert code == 2 and "not a finite number" in out
     assert sorted(p.name for p in dataset.iterdir()) == ["manifest.json"]
+
+
+def test_param_on_rules_diff_sets_new_only():
+    by_set = _run(["rules", "diff", str(RULES), str(RULES), "--set", "safe_distance_m=500"])
+    by_param = _run(["rules", "diff", str(RULES), str(RULES), "--param", "safe_distance_m=500"])
+    assert by_set[0] == by_param[0] == 1  # witnesses are the solver's: compare the declared change only
+    assert all("| parameter | safe_distance_m | `400` | `500` |" in out for _, out in (by_set, by_param))

@@ -64,7 +64,10 @@ def test_every_object_rejects_unknown_keys(kind):
             for v in node:
                 yield from objects(v)
 
-    found = list(objects(json_schema(kind)))
+    # trainer and lora sections take any key of TRL's / peft's config dataclasses (checked against
+    # those dataclasses when the experiment loads); their common numbers are typed here
+    open_by_design = {"TrainerNumbers", "LoraNumbers"}
+    found = [o for o in objects(json_schema(kind)) if o.get("title") not in open_by_design]
     assert found and all(o.get("additionalProperties") is False for o in found)
 
 

@@ -84,14 +84,15 @@ def main(argv=None) -> int:
     import datasets
     import torch
 
-    from toolkit.evaluate.models import prompt_setup, read_dataset_manifest
+    from toolkit.evaluate.models import prompt_setup
+    from toolkit.spec.manifest import read_manifest
     from toolkit.evaluate.policy import LLMPolicy
     from toolkit.rewards import load_parser
 
     torch.set_num_threads(args.threads)
     data = _dataset(args.dataset)
     model = args.model or str(_tiny(data, Path(args.experiment)))
-    setup = prompt_setup(read_dataset_manifest(data))
+    setup = prompt_setup(read_manifest(data))
     policy = LLMPolicy.load(model, args.adapter, renderer=setup.renderer(),
                             parser=load_parser(ROOT / "rulespecs" / "rewards.yaml"), batch_size=max(args.agents),
                             max_new_tokens=args.new_tokens, min_new_tokens=args.new_tokens)

@@ -10,7 +10,6 @@ real built dataset is a one-line change there.
 
 from __future__ import annotations
 
-import json
 import random
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -108,11 +107,26 @@ def make_dataset(path: Path, n_train: int = 200, n_val: int = 60, n_test: int = 
         det[split] = {"ceiling": best / max(1, len(rows)), "samples": len(rows), "distinct_prompts": len(groups)}
     dd = datasets.DatasetDict(splits)
     dd.save_to_disk(str(path))
-    manifest = {"name": "stand-in", "seed": seed, "counts": {s: len(d) for s, d in splits.items()},
-                "labels": {s: dict(Counter(d["action"])) for s, d in splits.items()}, "determinability": det}
-    (path / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    _write_manifest(path, engine, seed, {s: len(d) for s, d in splits.items()}, det)
     (path / "README.md").write_text("---\n" + yaml.safe_dump({"determinability": det}) + "---\n# stand-in dataset\n")
     return path
+
+
+def _write_manifest(path: Path, engine, seed: int, counts: dict, det: dict) -> None:
+    """A DatasetManifest as build-dataset writes one, with copies of the shipped inputs."""
+    import shutil
+
+    from toolkit.spec.manifest import DatasetManifest, RuleSetup, write_manifest
+
+    shutil.copytree(ROOT / "templates", path / "inputs" / "templates")
+    shutil.copyfile(RULES, path / "inputs" / "rules.yaml")
+    shutil.copyfile(ROOT / "rulespecs" / "descriptors.yaml", path / "inputs" / "descriptors.yaml")
+    write_manifest(path, DatasetManifest(
+        name="stand-in", command="tests/train/conftest.py", seed=seed, episodes=0, episode_splits={},
+        simulation={}, spec={}, rules=RuleSetup(path=Path("inputs/rules.yaml"), seed=seed),
+        rule_parameters=engine.parameters, descriptors="inputs/descriptors.yaml", templates="inputs/templates",
+        counts=counts, statistics={}, determinability=det, hashes={"content": "stand-in", "files": {}},
+        versions={}))
 
 
 @pytest.fixture(scope="session")

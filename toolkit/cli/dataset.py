@@ -11,6 +11,7 @@ import typer
 
 from toolkit.cli import app
 from toolkit.cli.common import Param, Set, friendly, rule_parameters
+from toolkit.shipped import shipped
 from toolkit.spec.source import SpecError, parse_overrides
 
 
@@ -19,7 +20,7 @@ class Executor(str, Enum):
     ray = "ray"
 
 
-DEFAULT_SPEC = Path(__file__).resolve().parents[2] / "experiments" / "datasets" / "default.yaml"
+DEFAULT_SPEC = shipped("experiments", "datasets", "default.yaml")
 
 
 def _dataset_overrides(spec: Path, sets, params) -> dict:
@@ -86,19 +87,10 @@ def relabel(dataset: Path, rules: Optional[Path] = None, templates: Optional[Pat
             set_: Optional[list[str]] = typer.Option(None, "--set", hidden=True)):
     """New labels and prompts from the stored raw observations, without re-simulating."""
     from toolkit.dataset.relabel import relabel as run
-    from toolkit.spec.rules import load_rulespec
+    from toolkit.spec.manifest import read_manifest
 
     if set_:
         raise SpecError("relabel reads no spec file to --set; rule parameters are --param NAME=VALUE", dataset)
-    if out is not None and out.exists() and not out.is_dir():
-        raise SpecError("is a file; --out is a folder", out)
-    manifest_path = dataset / "manifest.json"
-    if not manifest_path.is_file():
-        raise SpecError("not a toolkit dataset (no manifest.json)", dataset)
-    built = json.loads(manifest_path.read_text(encoding="utf-8"))
-    rules_path = Path(rules or (built.get("spec") or {}).get("rules") or "")
-    params = rule_parameters(param, rules_path)
-    if params:
-        load_rulespec(rules_path, params)  # an undeclared name fails here, with a did-you-mean
-    manifest = run(dataset, out, rules, descriptors, templates, rule_parameters=params)
-    typer.echo(f"relabelled {out or dataset}: " + json.dumps(manifest["counts"]))
+    rules_path = rules or read_manifest(dataset).rules.path   # the dataset's own copy unless --rules
+    manifest = run(dataset, out, rules, descriptors, templates, rule_parameters=rule_parameters(param, rules_path))
+    typer.echo(f"relabelled {out or dataset}: " + json.dumps(manifest.counts))

@@ -118,6 +118,8 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
                 at: Optional[float] = typer.Option(None, "--at", min=0, max=86400,
                                                    help="the snapshot's instant in seconds [default: the one "
                                                         "with the most drones in the air]"),
+                executor: str = typer.Option("process", help="where episodes run: process | ray"),
+                address: Optional[str] = typer.Option(None, help="Ray cluster address (with --executor ray)"),
                 out: Optional[Path] = typer.Option(None, help="output folder [default: the spec's "
                                                               "output_dir/closed_loop, else out/evaluate/closed_loop]")):
     """Table 3: per scenario, episodes with LLM agents among rule-based ones: NMACs/episode (All, L-L, L-R),
@@ -125,9 +127,10 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
     Every model flies the same traffic draws; with two or more models, a paired comparison against the first
     (A=old.yaml B=new.yaml --llm-agents all: a fleet A/B of two rule specs).
     --set overrides scenario values (traffic.per_route=2)."""
-    from toolkit.dataset.episodes import default_workers
+    from toolkit.sim.executor import default_workers
     from toolkit.evaluate.closed_loop import evaluate_closed_loop, print_progress, report, resolve_scenarios
-    from toolkit.evaluate.models import DEFAULT_RULES, read_dataset_manifest
+    from toolkit.evaluate.models import DEFAULT_RULES
+    from toolkit.spec.manifest import read_manifest
     from toolkit.spec.source import parse_overrides
 
     spec, refs = _setup(models)
@@ -135,7 +138,7 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
     names = scenarios or (s.scenarios if s else ["A", "B", "C"])
     scen = resolve_scenarios(names, base_dir=spec.base if spec else None)
     data = dataset or (spec.path(s.dataset) if s and s.dataset else None)
-    fallback = read_dataset_manifest(data) if data else None
+    fallback = read_manifest(data) if data else None
     overrides = {**(s.scenario_overrides if s else {}), **parse_overrides(set_, "--set (scenario)")}
     n_workers = _pick(workers, s.workers if s else None, 0) or default_workers()
     n_threads = _pick(threads, s.threads if s else None, None)
@@ -149,7 +152,7 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
                                   rest_rules=rest, fallback_manifest=fallback,
                                   snapshots=snapshots and (s.snapshots if s else True), snapshot_at=at,
                                   threads=n_threads,
-                                  progress=print_progress)
+                                  progress=print_progress, executor=executor, address=address)
     typer.echo(report(result))
 
 

@@ -9,9 +9,10 @@ import typer
 
 from toolkit.cli import app
 from toolkit.cli.common import Param, Set, friendly, output_path, rule_parameters
+from toolkit.shipped import shipped
 from toolkit.spec.source import parse_overrides
 
-DEFAULT_RULES = Path(__file__).resolve().parents[2] / "rulespecs" / "deconfliction.yaml"
+DEFAULT_RULES = shipped("rulespecs", "deconfliction.yaml")
 
 
 @app.command()

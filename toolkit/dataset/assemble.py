@@ -8,6 +8,7 @@ from the simulation run, so either can change without re-simulating.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
 from collections import Counter, defaultdict
@@ -15,6 +16,8 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
+
+from toolkit.spec.manifest import INPUTS, DatasetManifest, RuleSetup, read_manifest, write_manifest
 
 
 SPLITS = ("train", "validation", "test")
@@ -85,33 +88,6 @@ def to_dataset_dict(rows_by_split: dict[str, list[dict]], fingerprint_seed: str)
     return DatasetDict(out)
 
 
-def save(dd, folder: Path, parquet: bool) -> None:
-    """Save next to the target and swap in, so a crash never leaves a half-written dataset."""
-    from datasets.utils.logging import disable_progress_bar
-
-    disable_progress_bar()
-    tmp = folder / ".assemble.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    dd.save_to_disk(str(tmp / "hf"))
-    if parquet:
-        (tmp / "hf" / "parquet").mkdir()
-        for split, ds in dd.items():
-            ds.to_parquet(str(tmp / "hf" / "parquet" / f"{split}.parquet"))
-    for split in set(SPLITS) - set(dd):  # a split of an earlier build that is now empty
-        shutil.rmtree(folder / split, ignore_errors=True)
-    for entry in sorted((tmp / "hf").iterdir()):
-        target = folder / entry.name
-        if target.is_dir():
-            old = folder / f".old-{entry.name}"
-            shutil.rmtree(old, ignore_errors=True)
-            target.rename(old)
-            entry.rename(target)
-            shutil.rmtree(old)
-        else:
-            entry.replace(target)
-    shutil.rmtree(tmp)
-
-
 def determinability(rows: Iterable[dict]) -> dict[str, Any]:
     """The accuracy ceiling of any model that sees only the prompt.
 
@@ -144,21 +120,94 @@ def statistics(rows_by_split: dict[str, list[dict]]) -> dict[str, Any]:
     return stats
 
 
-def publish(out: Path, by_split: dict[str, list[dict]], manifest: dict[str, Any], parquet: bool,
-            command: str) -> dict[str, Any]:
-    """Write the dataset, then its manifest (statistics, hashes, versions) and card."""
-    from toolkit.dataset.card import card_text, package_versions
-    from toolkit.files import sha256_text, write_atomic, write_json
+def publish(out: Path, by_split: dict[str, list[dict]], fields: dict[str, Any], inputs: "Inputs",
+            parquet: bool, carry: tuple[str, ...] = ()) -> DatasetManifest:
+    """Write a complete dataset beside `out` and switch it in with one rename.
 
-    manifest = dict(manifest)
-    files = manifest.pop("files", {})
+    The new folder gets the rows (DatasetDict, Parquet), copies of the input files (`inputs/`),
+    the manifest and the card, and the entries `carry` of the old folder (hard links where the
+    file system allows, so shards cost nothing); it is loaded back before the switch, so a
+    failure at any point leaves the old dataset as it was."""
+    from datasets import load_from_disk
+    from datasets.utils.logging import disable_progress_bar
+
+    from toolkit.dataset.card import card_text, package_versions
+    from toolkit.files import sha256_text, staging_folder, switch_in, write_atomic
+
+    if not any(by_split.values()):
+        raise ValueError(f"{out}: no samples to write")
+    disable_progress_bar()
     stats = statistics(by_split)
     content = sha256_text(json.dumps(by_split, sort_keys=True))
-    manifest = {**manifest, "counts": {k: len(v) for k, v in by_split.items()}, "statistics": stats,
-                "determinability": {k: v["determinability"] for k, v in stats.items()},
-                "hashes": {"content": content, "files": files},
-                "versions": package_versions()}
-    save(to_dataset_dict(by_split, content), out, parquet)
-    write_json(out / "manifest.json", manifest)
-    write_atomic(out / "README.md", card_text(manifest, command))
+    files = fields.pop("files")
+    with staging_folder(out) as tmp:
+        dd = to_dataset_dict(by_split, content)
+        dd.save_to_disk(str(tmp))
+        if parquet:
+            (tmp / "parquet").mkdir()
+            for split, ds in dd.items():
+                ds.to_parquet(str(tmp / "parquet" / f"{split}.parquet"))
+        manifest = DatasetManifest(
+            **fields, **inputs.copy_into(tmp), counts={k: len(v) for k, v in by_split.items() if v},
+            statistics=stats, determinability={k: v["determinability"] for k, v in stats.items()},
+            hashes={"content": content, "files": files}, versions=package_versions())
+        write_manifest(tmp, manifest)
+        write_atomic(tmp / "README.md", card_text(manifest.model_dump(mode="json"), manifest.command))
+        for name in carry:
+            if (out / name).exists():
+                _link_or_copy(out / name, tmp / name)
+        read_manifest(tmp)              # the new folder loads, or the old one stays
+        load_from_disk(str(tmp))
+        switch_in(tmp, out)
     return manifest
+
+
+class Inputs:
+    """The files labels and prompts come from, copied into every dataset (`inputs/`), so that a
+    dataset is self-contained and its manifest names only files inside it."""
+
+    MAX_FILES, MAX_BYTES = 1000, 64 * 2**20
+
+    def __init__(self, rules: RuleSetup, descriptors: Path, templates: Path):
+        self.rules, self.descriptors, self.templates = rules, Path(descriptors), Path(templates)
+
+    def template_files(self) -> list[Path]:
+        """The templates folder's non-hidden regular files that resolve inside it (what the
+        renderer hashes), bounded in number and size."""
+        folder = self.templates.resolve()
+        found, size = [], 0
+        for p in sorted(folder.rglob("*")):
+            if p.name.startswith(".") or not p.is_file() or not p.resolve().is_relative_to(folder):
+                continue
+            found.append(p)
+            size += p.stat().st_size
+            if len(found) > self.MAX_FILES or size > self.MAX_BYTES:
+                raise ValueError(f"{folder}: more than {self.MAX_FILES} files or {self.MAX_BYTES // 2**20} MiB: "
+                                 "not a templates folder")
+        return found
+
+    def copy_into(self, folder: Path) -> dict[str, Any]:
+        """Copy the inputs under folder/inputs; the manifest fields that name the copies."""
+        base = folder / INPUTS
+        (base / "templates").mkdir(parents=True)
+        shutil.copyfile(self.rules.path, base / "rules.yaml")
+        shutil.copyfile(self.descriptors, base / "descriptors.yaml")
+        for p in self.template_files():
+            target = base / "templates" / p.relative_to(self.templates.resolve())
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(p, target)
+        return {"rules": self.rules.model_copy(update={"path": Path(INPUTS, "rules.yaml")}),
+                "descriptors": f"{INPUTS}/descriptors.yaml", "templates": f"{INPUTS}/templates"}
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    def link(a, b):
+        try:
+            os.link(a, b)
+        except OSError:
+            shutil.copy2(a, b)
+
+    if src.is_dir():
+        shutil.copytree(src, dst, copy_function=link)
+    else:
+        link(src, dst)

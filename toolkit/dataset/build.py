@@ -1,10 +1,12 @@
 """`toolkit build-dataset`: dataset spec -> simulated, labelled, rendered Hugging Face dataset.
 
 Everything that can fail on bad input (the spec, the scenario, the rule spec and its
-static check, the descriptors, the templates, an output folder of another spec) fails
-before the first episode is simulated. Episodes go to shards/ (resumable), then the rows
-are labelled by a fresh rule engine, rendered, split by episode and written with a card
-and a manifest of hashes.
+static check, the descriptors, the templates, an output folder that is not this spec's)
+fails before the first episode is simulated and before anything is written. The output
+folder is locked for the build (a second build into it fails at once). Episodes go to
+shards/ (resumable; a damaged shard is simulated again), then the rows are labelled by a
+fresh rule engine, rendered, split by episode and written whole beside the old folder with a
+card, a manifest and copies of the inputs, and switched in with one rename.
 """
 
 from __future__ import annotations
@@ -15,17 +17,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from toolkit.dataset.assemble import SPLITS, label_and_render, publish, split_of_episodes
-from toolkit.dataset.episodes import (EpisodeTask, default_workers, episode_seed, read_shard, run_tasks,
-                                      shard_path)
-from toolkit.files import sha256_file, write_json
+from toolkit.dataset.assemble import SPLITS, Inputs, label_and_render, publish, split_of_episodes
+from toolkit.dataset.episodes import EpisodeTask, read_shard, shard_path, simulate
+from toolkit.files import is_inside, output_lock, sha256_file, write_atomic, write_json
 from toolkit.prompts import load_renderer
-from toolkit.rules import load_engine
+from toolkit.rules import load_rules
 from toolkit.rules.analysis import check
+from toolkit.sim.executor import default_workers, episode_seed, run_all
 from toolkit.spec.dataset import LoadedDatasetSpec, load_dataset_spec
+from toolkit.spec.manifest import MANIFEST, RuleSetup
 from toolkit.spec.source import SpecError
 
 LOCK = "simulation.lock.json"
+INTERVAL = "decision_interval_s"
 
 
 @dataclass
@@ -51,8 +55,8 @@ class Plan:
         self.scenario_overrides = {} if s.decision_interval_s is None else \
             {"sim.decision_interval_s": s.decision_interval_s}
         self.scenario = load_scenario(self.loaded.scenario, self.scenario_overrides or None)
-        self.rule_parameters = {**s.rule_parameters, "decision_interval_s": self.scenario.sim.decision_interval_s}
-        self.engine = load_engine(self.loaded.rules, self.rule_parameters, seed=s.seed)
+        self.rules = RuleSetup(path=self.loaded.rules, parameters=self._rule_parameters(), seed=s.seed)
+        self.engine = load_rules(self.rules)
         findings = check(self.engine).findings  # a question left unknown refuses the build too
         if findings:
             f = findings[0]
@@ -62,65 +66,150 @@ class Plan:
                                       parameters=self.engine.parameters, overrides=s.descriptor_overrides or None)
         self.simulation = {  # what the shards depend on; labels and prompts are not part of it
             "scenario_digest": self.scenario.digest, "rules_sha256": sha256_file(self.loaded.rules),
-            "rule_parameters": self.rule_parameters, "seed": s.seed}
+            "rule_parameters": dict(self.rules.parameters), "seed": s.seed}
+
+    def _rule_parameters(self) -> dict[str, float]:
+        """The spec's rule parameters with the decision interval the episodes are flown at.
+
+        The interval is the scenario's `sim.decision_interval_s`, or the dataset spec's
+        `decision_interval_s` when it sets one; the rule engine's `decision_interval_s` is always
+        that value. `rule_parameters.decision_interval_s` may repeat it, never contradict it."""
+        s = self.loaded.spec
+        interval = self.scenario.sim.decision_interval_s
+        given = s.rule_parameters.get(INTERVAL)
+        if given is not None and abs(given - interval) > 1e-9 * max(1.0, abs(interval)):
+            raise self.loaded.source.error(
+                ("rule_parameters", INTERVAL),
+                f"{given:g} s contradicts the decision interval the episodes are flown at ({interval:g} s: the "
+                "scenario's sim.decision_interval_s, or this spec's decision_interval_s); set decision_interval_s "
+                "instead")
+        return {**s.rule_parameters, INTERVAL: interval}
 
     def tasks(self, missing: list[int]) -> list[EpisodeTask]:
         s = self.loaded.spec
         return [EpisodeTask(e, episode_seed(s.seed, e), str(self.loaded.scenario),
-                            tuple(sorted(self.scenario_overrides.items())), str(self.loaded.rules),
-                            tuple(sorted(self.rule_parameters.items())), s.seed, str(shard_path(self.shards, e)))
-                for e in missing]
+                            tuple(sorted(self.scenario_overrides.items())), self.rules) for e in missing]
 
     @property
     def shards(self) -> Path:
         return self.out / "shards"
 
-    def guard(self) -> None:
-        """Refuse an output folder that holds another simulation's shards; claim an empty one."""
-        lock = self.out / LOCK
+    def check_output(self) -> None:
+        """Refuse, without writing anything, an output folder that is a file, lies inside a
+        source folder or holds one, holds another simulation's shards, or is someone else's."""
+        out, file = self.out, self.loaded.file
+        if out.exists() and not out.is_dir():
+            raise SpecError(f"output folder {out} is a file", file)
+        check_sources(out, {"dataset spec": file, "scenario": self.loaded.scenario, "rule spec": self.loaded.rules,
+                            "descriptors": self.loaded.descriptors, "templates": self.loaded.templates},
+                      folders={"templates": self.loaded.templates, "dataset spec": file.parent}, where=file)
+        lock = out / LOCK
         if lock.exists():
-            held = json.loads(lock.read_text())
+            held = self._held(lock)
             if held != self.simulation:
                 diff = sorted(k for k in set(held) | set(self.simulation) if held.get(k) != self.simulation.get(k))
-                raise SpecError(f"output folder {self.out} holds data of a different spec (differs in {diff}); "
-                                "choose another --out or delete it", self.loaded.file)
-        elif self.out.exists() and any(self.out.iterdir()):
-            raise SpecError(f"output folder {self.out} is not empty and holds no toolkit dataset", self.loaded.file)
+                raise SpecError(f"output folder {out} holds data of a different spec (differs in {diff}); "
+                                "choose another --out or delete it", file)
+        elif out.exists() and any(out.iterdir()):
+            what = "a dataset without simulation shards (a relabel output?)" if (out / MANIFEST).exists() \
+                else "no toolkit dataset"
+            raise SpecError(f"output folder {out} is not empty and holds {what}; choose another --out", file)
+
+    @staticmethod
+    def _held(lock: Path) -> dict:
+        try:
+            held = json.loads(lock.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            held = exc
+        if not isinstance(held, dict):
+            raise SpecError(f"damaged ({str(held).splitlines()[0][:120] if held else 'empty'}): it records which "
+                            f"simulation the shards belong to; delete {lock.parent} to start over", lock)
+        return held
+
+    def claim(self) -> None:
+        """Under the output lock: check again, then make the folder this build's."""
+        self.check_output()
         self.shards.mkdir(parents=True, exist_ok=True)
         for stale in self.shards.glob(".*.tmp"):  # a temp file of a killed build is never a shard
             stale.unlink()
-        write_json(lock, self.simulation)
+        write_json(self.out / LOCK, self.simulation)
+
+
+def check_sources(out: Path, sources: dict[str, Path], folders: dict[str, Path], where: Path) -> None:
+    """Refuse an output folder inside a source folder (the templates folder, hashed file by file,
+    would hash the dataset itself; a spec's own folder holds specs, not data) or one that holds
+    a source (the dataset is switched in whole, which would remove it)."""
+    for what, folder in folders.items():
+        if is_inside(out, folder):
+            raise SpecError(f"output folder {out} lies inside the {what} folder {folder}: keep outputs out of "
+                            "source folders", where)
+    for what, src in sources.items():
+        if is_inside(src, out):
+            raise SpecError(f"output folder {out} holds the {what} {src}: writing the dataset would replace it", where)
 
 
 def build(spec_path, overrides: dict[str, Any] | None = None, out: str | Path | None = None,
           workers: int | None = None, progress: bool = True, executor: str = "process",
-          address: str | None = None) -> BuildResult:
+          address: str | None = None, retries: int = 1) -> BuildResult:
     t0 = time.perf_counter()
     plan = Plan(spec_path, overrides, out, workers)
-    plan.guard()
-    s = plan.loaded.spec
-    episodes = list(range(s.episodes))
-    missing = [e for e in episodes if not shard_path(plan.shards, e).exists()]
-    timing = {"check_s": time.perf_counter() - t0}
-    t1 = time.perf_counter()
-    with _progress(progress, len(episodes), len(episodes) - len(missing)) as advance:
-        run_tasks(plan.tasks(missing), plan.workers, advance, executor, address)
-    timing["simulate_s"] = time.perf_counter() - t1
-    counts = assemble(plan, timing)
+    plan.check_output()
+    with output_lock(plan.out):
+        plan.claim()
+        s = plan.loaded.spec
+        episodes = list(range(s.episodes))
+        todo = [e for e in episodes if not shard_path(plan.shards, e).exists()]
+        reused = len(episodes) - len(todo)
+        timing = {"check_s": time.perf_counter() - t0, "simulate_s": 0.0}
+        with _progress(progress, len(episodes), reused) as advance:
+            while True:
+                t1 = time.perf_counter()
+                _simulate(plan, todo, advance, executor, address, retries)
+                timing["simulate_s"] += time.perf_counter() - t1
+                t2 = time.perf_counter()
+                docs = {e: read_shard(shard_path(plan.shards, e)) for e in episodes}
+                timing["read_s"] = time.perf_counter() - t2
+                damaged = [e for e, doc in docs.items() if doc is None or doc.get("seed") != episode_seed(s.seed, e)]
+                if not damaged:
+                    break
+                if set(damaged) & set(todo):
+                    raise RuntimeError(f"shards {damaged} of {plan.shards} are damaged right after being written")
+                reused -= len(damaged)
+                for e in damaged:   # truncated or foreign: simulate that episode again
+                    shard_path(plan.shards, e).unlink()
+                todo = damaged
+        counts = assemble(plan, docs, timing)
     timing["total_s"] = time.perf_counter() - t0
-    return BuildResult(plan.out, counts, len(missing), len(episodes) - len(missing), timing)
+    return BuildResult(plan.out, counts, len(episodes) - reused, reused, timing)
 
 
-def assemble(plan: Plan, timing: dict[str, float]) -> dict[str, int]:
+def _simulate(plan: Plan, todo: list[int], advance, executor: str, address: str | None, retries: int) -> None:
+    """Simulate the episodes `todo`, each shard written as it arrives; fail if any failed every attempt."""
+    def store(record: dict) -> None:
+        if not record.get("error"):
+            write_atomic(shard_path(plan.shards, record["episode"]), record.pop("text"))
+            advance(record["episode"], record["rows"])
+
+    records = run_all(plan.tasks(todo), simulate, plan.workers, retries, progress=store, executor=executor,
+                      address=address, identity=lambda t: {"episode": t.episode})
+    failed = [r for r in records if r.get("error")]
+    if failed:
+        raise RuntimeError(f"{plan.out}: {len(failed)} of {len(records)} episodes failed after {retries + 1} attempts "
+                           f"(episode {failed[0]['episode']}: {failed[0]['error']}); the finished shards are kept: "
+                           "run the build again to resume")
+
+
+def assemble(plan: Plan, docs: dict[int, dict], timing: dict[str, float]) -> dict[str, int]:
     s = plan.loaded.spec
-    t = time.perf_counter()
     raw = []
-    for e in range(s.episodes):
-        doc = read_shard(shard_path(plan.shards, e))
+    for e, doc in sorted(docs.items()):
         rows = [r for r in doc["rows"] if r["observation"]["ownship"]["config"] in s.record.configs
                 and r["step"] % (plan.scenario.sim.decision_steps * s.record.every) == 0]
         raw += [{"episode": e, **r} for r in rows]
-    timing["read_s"] = time.perf_counter() - t
+    if not raw:
+        raise SpecError(f"the build yields no samples ({s.episodes} episodes, record {s.record.model_dump()}, a "
+                        f"decision every {plan.scenario.sim.decision_interval_s:g} s): nothing to write",
+                        plan.loaded.file)
     rows = label_and_render(raw, plan.engine, plan.renderer, timing)
     disagree = sum(r["sim_action"] != row["action"] for r, row in zip(raw, rows))
     if disagree:
@@ -132,12 +221,11 @@ def assemble(plan: Plan, timing: dict[str, float]) -> dict[str, int]:
     files = {"dataset_spec": sha256_file(plan.loaded.file), "rules": sha256_file(plan.loaded.rules),
              "scenario_digest": plan.scenario.digest, **plan.renderer.hashes()}
     publish(plan.out, by_split, {
-        "name": s.name, "spec": plan.loaded.resolved(), "seed": s.seed, "episodes": s.episodes,
-        "episode_splits": {str(e): name for e, name in sorted(split.items())},
+        "name": s.name, "command": f"toolkit build-dataset {plan.loaded.file}", "spec": plan.loaded.resolved(),
+        "seed": s.seed, "episodes": s.episodes, "episode_splits": {str(e): name for e, name in sorted(split.items())},
         "simulation": plan.simulation, "rule_parameters": plan.engine.parameters,
-        "rule_overrides": plan.rule_parameters,
         "descriptor_overrides": s.descriptor_overrides, "files": files},
-        s.output.parquet, f"toolkit build-dataset {plan.loaded.file}")
+        Inputs(plan.rules, plan.loaded.descriptors, plan.loaded.templates), s.output.parquet, carry=("shards", LOCK))
     timing["write_s"] = time.perf_counter() - t
     return {k: len(v) for k, v in by_split.items()}
 

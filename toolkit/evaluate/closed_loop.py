@@ -15,10 +15,13 @@ same seed, hence the same traffic draw; every record carries a fingerprint of it
 (`traffic`) and its seat setting, and with two or more models the report adds the paired
 comparison of toolkit.evaluate.paired (each model against the first of its seat setting).
 
-Episodes run in a pool of processes (`workers`; an LLM and a BlueSky per worker) or in this
-process (`workers=1`). A failed episode (an exception, or a worker that died) is run once more;
-if it fails again it is reported (in the table's episode count, the Markdown's list of failed
-episodes and episodes.jsonl), never dropped silently.
+Episodes run on the shared episode executor (toolkit.sim.executor: a pool of processes,
+`workers`, an LLM and a BlueSky per worker; this process for `workers=1`; or Ray). A failed
+episode (an exception, or a worker that died) is run once more; if it fails again it is
+reported (in the table's episode count, the Markdown's list of failed episodes and
+episodes.jsonl), never dropped silently. The rule-based agents fly the rule set-up of the
+`--dataset` manifest when one is given (its parameters and seed; the rule spec is `rest_rules`),
+and every rule policy decides at the scenario's decision interval.
 """
 
 from __future__ import annotations
@@ -28,10 +31,7 @@ import os
 import sys
 import time
 import traceback
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, field, replace
-from multiprocessing import get_context
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
@@ -41,6 +41,8 @@ from toolkit.evaluate.metrics import aggregate, table3
 from toolkit.evaluate.models import DEFAULT_RULES, ROOT, EvaluationError, ModelRef, prompt_setup
 from toolkit.evaluate.paired import METHOD as PAIRED_METHOD, markdown as paired_markdown, paired_comparison
 from toolkit.files import write_atomic, write_json
+from toolkit.sim.executor import CLOSED_LOOP_STREAM, episode_seed, run_all
+from toolkit.spec.manifest import LoadedManifest, RuleSetup, read_manifest
 
 SCENARIO_DIR = ROOT / "experiments" / "scenarios"
 CAPTION = ("Safety and efficiency across scenarios and models (mean ± std, for {episodes} episodes; "
@@ -114,11 +116,6 @@ def resolve_scenarios(names: Iterable[str], declared: dict[str, Path] | None = N
     return out
 
 
-def episode_seed(seed: int, episode: int) -> int:
-    """The traffic and LLM seats of closed-loop episode `episode` (the same for every model)."""
-    return int(np.random.SeedSequence([seed, episode, 0x5EED]).generate_state(1)[0])
-
-
 # -- what a worker needs -------------------------------------------------------------------
 @dataclass(frozen=True)
 class ModelPlan:
@@ -130,7 +127,7 @@ class ModelPlan:
     adapter: str | None
     rules: str | None
     rewards: str
-    manifest: str | None          # JSON of the training manifest (prompt setup)
+    manifest: str | None          # the training (or --dataset) manifest file (prompt setup)
     decoder: str
     dtype: str
     batch_size: int
@@ -145,7 +142,7 @@ class Task:
     episode: int
     seed: int
     llm_agents: int | str         # a count, or ALL_AGENTS
-    rest_rules: str
+    rest_rules: RuleSetup         # the rule-based agents
     snapshot: str | None = None
     snapshot_at: float | None = None   # the Figure 3 instant (s); None: the busiest one
     attempt: int = 1
@@ -214,17 +211,18 @@ def _chosen_policy(plan: ModelPlan, interval: float):
     for k in [k for k in _CACHE if isinstance(k, tuple) and k[0] == "model"]:
         del _CACHE[k]              # one model in memory per worker
     if plan.kind == "rules":
+        from toolkit.rules import load_rules
         from toolkit.sim import RulePolicy
-        from toolkit.rules import load_engine
 
-        setup = prompt_setup(json.loads(plan.manifest)) if plan.manifest else None
-        params = {**(setup.rule_parameters if setup else {}), "decision_interval_s": interval}
-        policy = RulePolicy(load_engine(plan.rules, params, seed=setup.seed if setup else 0), name=plan.label)
+        rules = prompt_setup(_manifest(plan)).rules
+        if plan.rules:
+            rules = rules.model_copy(update={"path": Path(plan.rules)})
+        policy = RulePolicy(load_rules(rules.with_parameters(decision_interval_s=interval)), name=plan.label)
     else:
         from toolkit.evaluate.policy import LLMPolicy
         from toolkit.rewards import load_parser
 
-        setup = prompt_setup(json.loads(plan.manifest) if plan.manifest else None)
+        setup = prompt_setup(_manifest(plan))
         policy = LLMPolicy.load(plan.base, plan.adapter, renderer=setup.renderer(), parser=load_parser(plan.rewards),
                                 decoder=plan.decoder, name=plan.label, dtype=plan.dtype, batch_size=plan.batch_size,
                                 decision_interval_s=setup.rule_parameters.get("decision_interval_s"))
@@ -232,12 +230,30 @@ def _chosen_policy(plan: ModelPlan, interval: float):
     return policy
 
 
-def _rest_policy(rules: str, interval: float):
-    key = ("rest", rules, interval)
+def _manifest(plan: ModelPlan) -> LoadedManifest | None:
+    return read_manifest(plan.manifest) if plan.manifest else None
+
+
+def _rest_policy(rules: RuleSetup, interval: float):
+    key = ("rest", rules.model_dump_json(), interval)
     if key not in _CACHE:
-        from toolkit.sim import rule_policy
-        _CACHE[key] = rule_policy(rules, interval, name=REST_NAME)
+        from toolkit.rules import load_rules
+        from toolkit.sim import RulePolicy
+        _CACHE[key] = RulePolicy(load_rules(rules.with_parameters(decision_interval_s=interval)), name=REST_NAME)
     return _CACHE[key]
+
+
+def rest_setup(rules: Path, dataset: LoadedManifest | None) -> RuleSetup:
+    """The rule-based agents' set-up: `rules` with the dataset's parameter overrides (those the
+    spec declares) and seed, or `rules` as written when no dataset is given."""
+    if dataset is None:
+        return RuleSetup(path=Path(rules))
+    from toolkit.spec.source import read_yaml
+
+    data = read_yaml(rules).data
+    declared = set(data.get("parameters") or {}) if isinstance(data, dict) else set()
+    return RuleSetup(path=Path(rules), seed=dataset.rules.seed,
+                     parameters={k: v for k, v in dataset.rules.parameters.items() if k in declared})
 
 
 def run_task(task: Task) -> dict[str, Any]:
@@ -317,85 +333,25 @@ def snapshot(result, scenario, llm: set[str], label: str, path, episode: int, me
     return at
 
 
-# -- running many, with retries ------------------------------------------------------------
-def run_all(tasks: list[Task], worker: Callable[[Task], dict], workers: int, retries: int = 1,
-            init: Callable | None = None, initargs: tuple = (), progress: Callable[[dict], None] | None = None
-            ) -> list[dict]:
-    """Run every task, each failure (error record or dead worker) retried `retries` times; the
-    final record of every task is returned (in task order), failed ones with `error` set."""
-    final: dict[int, dict] = {}
-    first_error: dict[int, str] = {}
-    attempts = {i: 1 for i in range(len(tasks))}
-
-    def settle(i: int, record: dict) -> bool:
-        """Record task i's outcome; True when it failed and gets another attempt."""
-        if record.get("error") and attempts[i] <= retries:
-            first_error.setdefault(i, record["error"])
-            attempts[i] += 1
-            return True
-        if i in first_error:
-            record = {**record, "first_error": first_error[i]}
-        final[i] = {**record, "attempts": attempts[i]}
-        if progress:
-            progress(final[i])
-        return False
-
-    if workers <= 1:
-        if init:
-            init(*initargs)
-        for i, t in enumerate(tasks):
-            while settle(i, worker(replace(t, attempt=attempts[i]))):
-                pass
-        return [final[i] for i in range(len(tasks))]
-    todo = list(range(len(tasks)))     # waiting; at most `workers` in flight, so a dead worker
-    while todo:                         # costs only the episodes that were running
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn"),
-                                   initializer=init, initargs=initargs)
-        running: dict = {}
-        try:
-            while todo or running:
-                while todo and len(running) < workers:
-                    i = todo.pop(0)
-                    running[pool.submit(worker, replace(tasks[i], attempt=attempts[i]))] = i
-                done, _ = wait(list(running), return_when=FIRST_COMPLETED)
-                for f in done:
-                    i = running.pop(f)
-                    try:
-                        record = f.result()
-                    except BrokenProcessPool:
-                        running[f] = i
-                        raise
-                    except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
-                        record = {"error": f"{type(exc).__name__}: {exc}"}
-                    if settle(i, {**_identity(tasks[i]), **record}):
-                        todo.insert(0, i)
-        except BrokenProcessPool as exc:   # a worker died (killed, out of memory): the tasks in flight failed
-            for i in list(running.values()):
-                if settle(i, {**_identity(tasks[i]), "error": f"worker process died ({exc})"}):
-                    todo.insert(0, i)
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
-    return [final[i] for i in range(len(tasks))]
-
-
 def _identity(t: Task) -> dict:
     return {"scenario": t.scenario, "episode": t.episode, "seed": t.seed, "model_index": t.model}
 
 
 # -- the command -----------------------------------------------------------------------------
 def plan_models(models: list[ModelRef], decoder: str, dtype: str = "auto", batch_size: int = 64,
-                fallback_manifest: dict | None = None) -> tuple[ModelPlan, ...]:
+                fallback_manifest: LoadedManifest | None = None) -> tuple[ModelPlan, ...]:
     plans = []
     for m in models:
         manifest = m.manifest or fallback_manifest
         plans.append(ModelPlan(m.label, m.kind, m.base, str(m.adapter) if m.adapter else None,
                                str(m.rules) if m.rules else None, str(m.rewards),
-                               json.dumps(manifest) if manifest else None, decoder, dtype, batch_size))
+                               str(manifest.file) if manifest else None, decoder, dtype, batch_size))
     return tuple(plans)
 
 
 def check_inputs(models: list[ModelRef], scenarios: dict[str, Path], overrides: dict[str, Any], episodes: int,
-                 llm_agents: int, seed: int, fallback_manifest: dict | None, decoder: str = "score") -> dict[str, Any]:
+                 llm_agents: int, seed: int, fallback_manifest: LoadedManifest | None, decoder: str = "score"
+                 ) -> dict[str, Any]:
     """Everything that can be wrong, before the first episode: scenario files, agent counts,
     prompt setups, parsers, decision intervals. Returns the loaded scenarios."""
     from toolkit.rewards import load_parser
@@ -411,14 +367,14 @@ def check_inputs(models: list[ModelRef], scenarios: dict[str, Path], overrides: 
     loaded = {name: load_scenario(path, overrides or None) for name, path in scenarios.items()}
     for name, scen in loaded.items():
         for e in range(episodes):
-            n = len(draw_agents(scen, episode_seed(seed, e)))
+            n = len(draw_agents(scen, episode_seed(seed, e, CLOSED_LOOP_STREAM)))
             if llm_agents != ALL_AGENTS and n < llm_agents:
                 raise EvaluationError(f"scenario {name} episode {e} has {n} agents, fewer than the "
                                       f"{llm_agents} LLM agents asked for (--llm-agents)")
     for m in models:
         if m.kind != "llm":
             continue
-        setup = prompt_setup(m.manifest or fallback_manifest, m.manifest_from or "the --dataset manifest")
+        setup = prompt_setup(m.manifest or fallback_manifest)
         setup.renderer()
         load_parser(m.rewards)
         want = setup.rule_parameters.get("decision_interval_s")
@@ -432,10 +388,11 @@ def check_inputs(models: list[ModelRef], scenarios: dict[str, Path], overrides: 
 def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], episodes: int = 10,
                          llm_agents: int | str = 10, decoder: str = "score", workers: int = 1, seed: int = 0,
                          out: Path | None = None, overrides: dict[str, Any] | None = None,
-                         rest_rules: Path = DEFAULT_RULES, fallback_manifest: dict | None = None,
+                         rest_rules: Path = DEFAULT_RULES, fallback_manifest: LoadedManifest | None = None,
                          snapshots: bool = True, snapshot_at: float | None = None, threads: int | None = None, dtype: str = "auto",
                          batch_size: int = 64, retries: int = 1, progress: Callable[[dict], None] | None = None,
-                         worker: Callable[[Task], dict] = run_task) -> ClosedLoopResult:
+                         worker: Callable[[Task], dict] = run_task, executor: str = "process",
+                         address: str | None = None) -> ClosedLoopResult:
     check_inputs(models, scenarios, overrides or {}, episodes, llm_agents, seed, fallback_manifest, decoder)
     llm_agents = parse_llm_agents(llm_agents)
     plans = plan_models(models, decoder, dtype, batch_size, fallback_manifest)
@@ -443,12 +400,14 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     ov = tuple(sorted((overrides or {}).items()))
-    tasks = [Task(k, name, str(path), ov, e, episode_seed(seed, e), llm_agents, str(rest_rules),
+    rest = rest_setup(rest_rules, fallback_manifest)
+    tasks = [Task(k, name, str(path), ov, e, episode_seed(seed, e, CLOSED_LOOP_STREAM), llm_agents, rest,
                   str(out / f"snapshot_{name}_{_safe(plans[k].label)}.png") if snapshots and out and e == 0 else None,
                   snapshot_at)
              for k in range(len(plans)) for name, path in scenarios.items() for e in range(episodes)]
     t0 = time.perf_counter()
-    records = run_all(tasks, worker, workers, retries, init=_init_worker, initargs=(plans, threads), progress=progress)
+    records = run_all(tasks, worker, workers, retries, init=_init_worker, initargs=(plans, threads), progress=progress,
+                      executor=executor, address=address, identity=_identity)
     wall = time.perf_counter() - t0
     for r, t in zip(records, tasks):
         r.setdefault("model", plans[t.model].label)

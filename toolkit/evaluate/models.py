@@ -25,11 +25,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[2]
+from toolkit.shipped import root as shipped_root
+from toolkit.spec.manifest import LoadedManifest, RuleSetup, read_manifest
+
+ROOT = shipped_root()
 DEFAULT_RULES = ROOT / "rulespecs" / "deconfliction.yaml"
 DEFAULT_DESCRIPTORS = ROOT / "rulespecs" / "descriptors.yaml"
 DEFAULT_TEMPLATES = ROOT / "templates"
 DEFAULT_REWARDS = ROOT / "rulespecs" / "rewards.yaml"
+RUN_MANIFEST = "dataset_manifest.json"   # a run's copy of its dataset's manifest (train/common.py)
 HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
 
 
@@ -50,15 +54,14 @@ class ModelRef:
     item: str                          # as given on the command line / in the spec
     base: str | None = None            # from_pretrained argument of the base model
     adapter: Path | None = None        # LoRA adapter folder
-    manifest: dict[str, Any] | None = None   # dataset manifest the model was trained on
-    manifest_from: str | None = None
-    rules: Path | None = None          # rule spec (kind rules)
+    manifest: LoadedManifest | None = None   # dataset manifest the model was trained on
+    rules: Path | None = None          # rule spec (kind rules); None: the dataset's own rules
     rewards: Path = DEFAULT_REWARDS    # reward spec whose parser reads generations
     notes: list[str] = field(default_factory=list)
 
     def describe(self) -> str:
         if self.kind == "rules":
-            return f"{self.label}: rule engine {self.rules}"
+            return f"{self.label}: rule engine {self.rules or '(the dataset rules)'}"
         return f"{self.label}: {self.base}" + (f" + LoRA {self.adapter}" if self.adapter else "")
 
 
@@ -98,8 +101,7 @@ def _from_run(run: Path, ref: ModelRef, stage: str | None) -> None:
     if not (adapter / "adapter_config.json").is_file():
         raise ModelError(f"{ref.item}: the run {run} has no saved adapter at {adapter} (training did not finish?)")
     ref.base, ref.adapter = str(info["base_model"]), adapter
-    ref.manifest = _read_json(run / "dataset_manifest.json")
-    ref.manifest_from = str(run / "dataset_manifest.json") if ref.manifest else None
+    ref.manifest = _run_manifest(run)
     rewards = _run_rewards(run)   # the run's rewards.yaml copy names its rule spec relatively: use the original
     if rewards is not None:
         ref.rewards = rewards
@@ -180,7 +182,7 @@ def resolve_model(item: str, base_dir: Path | None = None) -> ModelRef:
         if adapter:
             raise ModelError(f"{item}: the rule engine takes no adapter")
         ref.kind, ref.label = "rules", ref.label or "Rules"
-        ref.rules = DEFAULT_RULES if first in ("rules", "rule-engine") else path(first).resolve()
+        ref.rules = None if first in ("rules", "rule-engine") else path(first).resolve()
         return ref
     p = path(first)
     if first.endswith((".yaml", ".yml")):
@@ -198,8 +200,7 @@ def resolve_model(item: str, base_dir: Path | None = None) -> ModelRef:
         ref.adapter, ref.base = p, cfg.get("base_model_name_or_path")
         if not ref.base:
             raise ModelError(f"{item}: {p}/adapter_config.json names no base_model_name_or_path; give BASE+ADAPTER")
-        ref.manifest = _read_json(p.parent / "dataset_manifest.json")
-        ref.manifest_from = str(p.parent / "dataset_manifest.json") if ref.manifest else None
+        ref.manifest = _run_manifest(p.parent)
         ref.label = ref.label or p.parent.name.upper()
     elif p.exists() or _looks_like_path(first):
         if not p.exists():
@@ -217,8 +218,7 @@ def resolve_model(item: str, base_dir: Path | None = None) -> ModelRef:
         if not (ap / "adapter_config.json").is_file():
             raise ModelError(f"{item}: adapter path {adapter} does not exist or holds no adapter_config.json")
         ref.adapter = ap
-        ref.manifest = _read_json(ap.parent / "dataset_manifest.json")
-        ref.manifest_from = str(ap.parent / "dataset_manifest.json") if ref.manifest else None
+        ref.manifest = _run_manifest(ap.parent)
         ref.label = label or ap.parent.name.upper()
     _check_base(ref)
     if ref.adapter is not None:
@@ -254,10 +254,9 @@ def resolve_models(items: list[str], base_dir: Path | None = None) -> list[Model
 class PromptSetup:
     descriptors: Path
     templates: Path
-    rule_parameters: dict[str, Any]
+    rule_parameters: dict[str, Any]     # every parameter's value (what the descriptors' edges read)
     descriptor_overrides: dict[str, Any]
-    rules: Path
-    seed: int
+    rules: RuleSetup                    # the rules that labelled the dataset
     source: str
 
     def renderer(self):
@@ -269,32 +268,24 @@ class PromptSetup:
         return self.renderer().hashes()
 
 
-def prompt_setup(manifest: dict | None, source: str = "manifest") -> PromptSetup:
-    """Descriptors, templates and rule parameters as trained: from a dataset manifest, or the defaults."""
-    if not manifest:
-        from toolkit.rules import load_engine
-        params = load_engine(DEFAULT_RULES).parameters
-        return PromptSetup(DEFAULT_DESCRIPTORS, DEFAULT_TEMPLATES, dict(params), {}, DEFAULT_RULES, 0,
-                           "shipped defaults (rulespecs/descriptors.yaml, templates/)")
-    spec = manifest.get("spec") or {}
-    missing = [k for k in ("descriptors", "templates", "rules") if k not in spec]
-    if missing or "rule_parameters" not in manifest:
-        raise ModelError(f"the dataset manifest {source} lacks {', '.join(missing) or 'rule_parameters'}: "
-                         f"not a `toolkit build-dataset` manifest")
-    for k in ("descriptors", "templates", "rules"):
-        if not Path(spec[k]).exists():
-            raise ModelError(f"the dataset manifest {source} names {k} {spec[k]}, which does not exist here")
-    return PromptSetup(Path(spec["descriptors"]), Path(spec["templates"]), dict(manifest["rule_parameters"]),
-                       dict(manifest.get("descriptor_overrides") or {}), Path(spec["rules"]),
-                       int(manifest.get("seed", 0)), source)
+def prompt_setup(manifest: LoadedManifest | None) -> PromptSetup:
+    """Descriptors, templates and rules as trained: from a dataset manifest (its own copies of
+    the files, checked to lie inside its folder), or the shipped defaults."""
+    if manifest is None:
+        from toolkit.rules import load_rules
+        rules = RuleSetup(path=DEFAULT_RULES)
+        return PromptSetup(DEFAULT_DESCRIPTORS, DEFAULT_TEMPLATES, dict(load_rules(rules).parameters), {}, rules,
+                           "shipped defaults (rulespecs/, templates/)")
+    m = manifest.manifest
+    return PromptSetup(manifest.descriptors, manifest.templates, dict(m.rule_parameters),
+                       dict(m.descriptor_overrides), manifest.rules, str(manifest.file))
 
 
-def read_dataset_manifest(dataset: Path) -> dict:
-    f = Path(dataset) / "manifest.json"
-    if not f.is_file():
-        raise ModelError(f"{dataset} holds no manifest.json: not a `toolkit build-dataset` output")
-    return json.loads(f.read_text())
+def _run_manifest(run: Path) -> LoadedManifest | None:
+    """A training run's copy of its dataset's manifest (None for a folder without one)."""
+    f = run / RUN_MANIFEST
+    return read_manifest(f) if f.is_file() else None
 
 
-__all__ = ["EvaluationError", "ModelError", "ModelRef", "PromptSetup", "check_adapter_base", "prompt_setup", "read_dataset_manifest",
+__all__ = ["EvaluationError", "ModelError", "ModelRef", "PromptSetup", "check_adapter_base", "prompt_setup",
            "resolve_model", "resolve_models"]

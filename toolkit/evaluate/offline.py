@@ -15,9 +15,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from toolkit.evaluate.models import ModelError, ModelRef, prompt_setup, read_dataset_manifest
+from toolkit.evaluate.models import ModelError, ModelRef, prompt_setup
 from toolkit.evaluate.metrics import classification, plot_confusions, table2
 from toolkit.files import write_atomic, write_json
+from toolkit.spec.manifest import read_manifest
 
 CAPTION = ("Performance comparison on the evaluation dataset ({split} split, {n} samples, {decoder} decoder). "
            "Accuracy, macro precision, recall and F1-score, invalid answers, all in percent (%); latency per sample.")
@@ -59,11 +60,11 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
     if decoder not in DECODERS:
         raise ModelError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}")
     ds = load_split(dataset, split, limit)        # every check before any model loads
-    manifest = read_dataset_manifest(dataset)
-    data_setup = prompt_setup(manifest, str(Path(dataset) / "manifest.json"))
-    data_hashes = (manifest.get("hashes") or {}).get("files") or manifest.get("files") or {}
+    manifest = read_manifest(dataset)
+    data_setup = prompt_setup(manifest)
+    data_hashes = manifest.manifest.hashes.files
     for ref in models:
-        theirs = ((ref.manifest or {}).get("hashes") or {}).get("files") or (ref.manifest or {}).get("files") or {}
+        theirs = ref.manifest.manifest.hashes.files if ref.manifest else {}
         diff = sorted(k for k in theirs if (k.startswith("templates/") or k == "descriptors")
                       and k in data_hashes and theirs[k] != data_hashes[k])
         if diff:
@@ -101,12 +102,13 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
 
 
 def _rules(ref: ModelRef, ds, data_setup) -> tuple[list[str], float]:
-    """The rule engine with the dataset's own rule parameters, on the stored observations."""
-    from toolkit.rules import load_engine
+    """The rule engine with the dataset's own rule set-up (its rules, or the model item's rule
+    spec with the dataset's parameters and seed), on the stored observations."""
+    from toolkit.rules import load_rules
     from toolkit.spec.observation import Observation
 
-    rules = ref.rules if ref.rules is not None else data_setup.rules
-    engine = load_engine(rules, data_setup.rule_parameters, seed=data_setup.seed)
+    setup = data_setup.rules if ref.rules is None else data_setup.rules.model_copy(update={"path": ref.rules})
+    engine = load_rules(setup)
     obs = [Observation.model_validate_json(o) for o in ds["observation"]]
     t0 = time.perf_counter()
     actions = [d.action for d in engine.decide_batch(obs)]
@@ -117,7 +119,7 @@ def _llm(ref: ModelRef, ds, data_setup, decoder: str, batch_size: int, dtype: st
     from toolkit.evaluate.policy import LLMPolicy
     from toolkit.rewards import load_parser
 
-    setup = prompt_setup(ref.manifest, ref.manifest_from or "") if ref.manifest else data_setup
+    setup = prompt_setup(ref.manifest) if ref.manifest else data_setup
     policy = LLMPolicy.load(ref.base, ref.adapter, renderer=setup.renderer(), parser=load_parser(ref.rewards),
                             decoder=decoder, name=ref.label, batch_size=batch_size, dtype=dtype)
     prompts = list(ds["prompt"])

@@ -11,6 +11,7 @@ import os
 from typing import Any, Sequence
 
 from toolkit.rewards.kinds import Context, Kind
+from toolkit.spec.manifest import RuleSetup
 from toolkit.spec.rewards import CompiledRewardSpec, load_rewardspec
 
 
@@ -59,10 +60,10 @@ class RewardFunction:
 class RewardSet:
     """The compiled spec: `funcs` and `weights` for TRL, `score` for one completion (the CLI)."""
 
-    def __init__(self, compiled: CompiledRewardSpec):
+    def __init__(self, compiled: CompiledRewardSpec, rules: RuleSetup | None = None):
         self.spec = compiled
         self.parser = compiled.parser
-        self.context = Context(compiled.parser, compiled.rulespec_path)
+        self.context = Context(compiled.parser, rules or RuleSetup(path=compiled.rulespec_path))
         self.funcs = [RewardFunction(c.name, kind(params, self.context), float(c.weight))
                       for c, kind, params in compiled.components]
         self.weights = [f.weight for f in self.funcs]
@@ -84,8 +85,11 @@ class RewardSet:
         return out
 
 
-def compile_rewards(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> RewardSet:
-    return RewardSet(load_rewardspec(path, overrides))
+def compile_rewards(path: str | os.PathLike, overrides: dict[str, Any] | None = None,
+                    rules: RuleSetup | None = None) -> RewardSet:
+    """The reward set; `rules` is the rule set-up the safety reward judges by (a dataset's:
+    training passes the manifest's), the reward spec's rule spec as written by default."""
+    return RewardSet(load_rewardspec(path, overrides), rules)
 
 
 __all__ = ["RewardFunction", "RewardSet", "compile_rewards", "completion_text"]

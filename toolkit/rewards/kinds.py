@@ -28,6 +28,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from pydantic_core import PydanticCustomError
 from rapidfuzz.distance import Levenshtein
 
+from toolkit.spec.manifest import RuleSetup
+
 
 def _num(v):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -63,16 +65,16 @@ class Kind:
 class Context:
     """What kinds share: the action parser and a lazily built rule engine."""
 
-    def __init__(self, parser, rulespec_path):
-        self.parser, self.rulespec_path = parser, rulespec_path
+    def __init__(self, parser, rules: RuleSetup):
+        self.parser, self.rules = parser, rules
         self._engine = None
         self._decisions: dict[str, Any] = {}
 
     @property
     def engine(self):
         if self._engine is None:
-            from toolkit.rules import load_engine
-            self._engine = load_engine(self.rulespec_path)
+            from toolkit.rules import load_rules
+            self._engine = load_rules(self.rules)
         return self._engine
 
     def __getstate__(self):  # compiled rule code does not pickle; rebuild it on the other side

@@ -18,13 +18,16 @@ import yaml
 
 from toolkit.files import write_atomic, write_json
 from toolkit.spec.experiment import LoadedExperiment, check_keys
+from toolkit.spec.manifest import INPUTS, MANIFEST, LoadedManifest, read_manifest
 from toolkit.spec.source import SpecError
 
+RUN_MANIFEST = "dataset_manifest.json"   # the run's copy of its dataset's manifest (read by evaluate)
 RESERVED = {
     "output_dir": "set output_dir at the top level of the experiment, not under trainer",
     "reward_weights": "reward weights live in the reward spec (components[].weight)",
 }
-LORA_RESERVED = {"base_model_name_or_path": "the base model is model.name (or model.tiny)"}
+LORA_RUN_MANIFEST = "dataset_manifest.json"   # the run's copy of its dataset's manifest (read by evaluate)
+RESERVED = {"base_model_name_or_path": "the base model is model.name (or model.tiny)"}
 
 
 def build_config(loaded: LoadedExperiment, cls, **extra):
@@ -96,32 +99,18 @@ def select(dataset, mapping: dict[str, str], limit: int | None = None):
                        keep_in_memory=True)
 
 
-def read_manifest(path: Path) -> dict | None:
-    f = Path(path) / "manifest.json"
-    return json.loads(f.read_text()) if f.is_file() else None
+def dataset_manifest(loaded: LoadedExperiment) -> LoadedManifest | None:
+    """The dataset's manifest, validated (its input paths inside its folder); None for a saved
+    DatasetDict that has none (a dataset not built by the toolkit: no ceiling, no prompt set-up)."""
+    path = loaded.dataset_path
+    return read_manifest(path) if (path / MANIFEST).is_file() else None
 
 
-def ceiling(path: Path, split: str) -> float | None:
-    """The dataset card's determinability ceiling for `split`: manifest.json's `determinability`
-    (at the top or one level down), else the README.md front matter's."""
-    manifest = read_manifest(path) or {}
-    sections = [manifest.get("determinability")] + [v.get("determinability") for v in manifest.values()
-                                                      if isinstance(v, dict)]
-    card = Path(path) / "README.md"
-    if card.is_file():
-        text = card.read_text(encoding="utf-8")
-        if text.startswith("---"):
-            try:
-                front = yaml.safe_load(text.split("---", 2)[1]) or {}
-                sections.append(front.get("determinability"))
-            except yaml.YAMLError:
-                pass
-    for sec in sections:
-        if isinstance(sec, dict) and isinstance(sec.get(split), dict) and "ceiling" in sec[split]:
-            return float(sec[split]["ceiling"])
-        if isinstance(sec, dict) and isinstance(sec.get(split), (int, float)):
-            return float(sec[split])
-    return None
+def ceiling(manifest: LoadedManifest | None, split: str) -> float | None:
+    """The determinability ceiling of `split` the dataset's manifest records."""
+    det = manifest.manifest.determinability.get(split) if manifest else None
+    value = det.get("ceiling") if isinstance(det, dict) else None
+    return None if value is None else float(value)
 
 
 # -- model --------------------------------------------------------------------------------
@@ -185,11 +174,23 @@ def load_model(loaded: LoadedExperiment, source: str):
     return model, tokenizer
 
 
+RUN_FILES = ("experiment.yaml", "run.json")   # what save_inputs writes first: a folder with one is a run
+TINY_BUILD = Path("base_model") / "tiny_build.json"
+
+
 def check_output_dir(loaded: LoadedExperiment) -> None:
-    """A run resumes only the same experiment: refuse checkpoints of another model, adapter or dataset."""
+    """output_dir is a new folder, an empty one or a run of this experiment (never a folder of
+    something else, whose files a run would overwrite); a run resumes only the same experiment:
+    refuse checkpoints of another model, adapter or dataset."""
     from transformers.trainer_utils import get_last_checkpoint
 
     out = loaded.output_dir
+    if out.exists() and not out.is_dir():
+        raise loaded.error(("output_dir",), f"{out} is a file, not a folder")
+    ours = any((out / f).is_file() for f in RUN_FILES) or (out / TINY_BUILD).is_file()
+    if out.is_dir() and any(out.iterdir()) and not ours:
+        raise loaded.error(("output_dir",), f"{out} exists and is not a toolkit run folder (no "
+                                            f"{' or '.join(RUN_FILES)}); choose another output_dir")
     previous = out / "experiment.yaml"
     if not (loaded.exp.resume and out.is_dir() and previous.is_file() and get_last_checkpoint(str(out))):
         return
@@ -221,8 +222,10 @@ def versions() -> dict[str, str]:
     return out
 
 
-def save_inputs(loaded: LoadedExperiment, config, source: str, extra_files: dict[str, Path] | None = None) -> None:
-    """Before training: the resolved experiment and TRL config, the dataset manifest and card."""
+def save_inputs(loaded: LoadedExperiment, config, source: str, manifest: LoadedManifest | None,
+                extra_files: dict[str, Path] | None = None) -> None:
+    """Before training: the resolved experiment and TRL config, the dataset manifest with the
+    dataset's input copies (`inputs/`, which the manifest names relative to its folder) and card."""
     out = loaded.output_dir
     out.mkdir(parents=True, exist_ok=True)
     resolved = loaded.resolved()
@@ -230,9 +233,10 @@ def save_inputs(loaded: LoadedExperiment, config, source: str, extra_files: dict
                  f"# resolved from {loaded.file}\n" + yaml.safe_dump(resolved, sort_keys=False))
     write_json(out / "trainer_config.json", config.to_dict())
     data = loaded.dataset_path
-    manifest = read_manifest(data)
     if manifest is not None:
-        write_json(out / "dataset_manifest.json", manifest)
+        shutil.rmtree(out / INPUTS, ignore_errors=True)
+        shutil.copytree(manifest.folder / INPUTS, out / INPUTS)
+        write_atomic(out / RUN_MANIFEST, manifest.file.read_bytes())
     if (data / "README.md").is_file():
         shutil.copyfile(data / "README.md", out / "dataset_card.md")
     for name, path in (extra_files or {}).items():
@@ -271,5 +275,5 @@ def quiet_env() -> None:
     os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 
 
-__all__ = ["build_config", "ceiling", "check_lora_targets", "last_checkpoint", "load_data", "load_model",
+__all__ = ["build_config", "ceiling", "check_lora_targets", "dataset_manifest", "last_checkpoint", "load_data", "load_model",
            "lora_config", "model_source", "save_inputs", "save_outputs", "select", "SpecError"]

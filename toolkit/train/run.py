@@ -9,6 +9,7 @@ from typing import Any
 
 from toolkit.files import write_json
 from toolkit.spec.experiment import LoadedExperiment, load_experiment
+from toolkit.spec.manifest import LoadedManifest, RuleSetup
 from toolkit.train import common
 
 EVAL_ROLES = ("prompt", "action", "target")
@@ -28,6 +29,7 @@ class Run:
     tokenizer: Any
     parser: Any = None
     rewards: Any = None
+    manifest: LoadedManifest | None = None
     started: float = field(default_factory=time.time)
 
 
@@ -39,7 +41,9 @@ def prepare(experiment: str | os.PathLike, overrides: dict[str, Any] | None, sta
 
     common.quiet_env()
     loaded = load_experiment(experiment, overrides, stage)
+    common.check_output_dir(loaded)
     exp = loaded.exp
+    manifest = common.dataset_manifest(loaded)
     if exp.torch_threads:
         import torch
         torch.set_num_threads(exp.torch_threads)
@@ -49,7 +53,7 @@ def prepare(experiment: str | os.PathLike, overrides: dict[str, Any] | None, sta
             raise loaded.error(("rewards",), f"no reward spec at {loaded.rewards_path}")
         extra_files["rewards.yaml"] = loaded.rewards_path
     if rewards:
-        reward_set = compile_rewards(loaded.rewards_path)
+        reward_set = compile_rewards(loaded.rewards_path, rules=_dataset_rules(loaded, manifest))
         parser = reward_set.parser
         roles = {**roles, **{col: ("rewards",) for col in reward_set.columns}}
         extra["reward_weights"] = reward_set.weights
@@ -59,7 +63,6 @@ def prepare(experiment: str | os.PathLike, overrides: dict[str, Any] | None, sta
         raise loaded.error(("evaluation", "split"), "the accuracy evaluation needs `rewards:` (a reward spec) for "
                                                     "its action parser; or set evaluation.split: null")
     config = common.build_config(loaded, config_cls, **extra)
-    common.check_output_dir(loaded)
     lora = common.lora_config(loaded)
     eval_roles = {r: ("evaluation",) for r in EVAL_ROLES} if exp.evaluation.split is not None else {}
     data, mapping = common.load_data(loaded, {**eval_roles, **roles})
@@ -69,8 +72,25 @@ def prepare(experiment: str | os.PathLike, overrides: dict[str, Any] | None, sta
     source = common.model_source(loaded, data)
     common.check_lora_targets(loaded, source, lora)
     model, tokenizer = common.load_model(loaded, source)
-    common.save_inputs(loaded, config, source, extra_files)
-    return Run(loaded, config, lora, data, mapping, train, evalset, source, model, tokenizer, parser, reward_set)
+    common.save_inputs(loaded, config, source, manifest, extra_files)
+    return Run(loaded, config, lora, data, mapping, train, evalset, source, model, tokenizer, parser, reward_set,
+               manifest)
+
+
+def _dataset_rules(loaded: LoadedExperiment, manifest: LoadedManifest | None) -> RuleSetup | None:
+    """The rules the safety reward judges by: the dataset's (its rule spec copy, parameters and
+    seed), which must be the rule spec the reward spec names; None without a manifest."""
+    from toolkit.files import sha256_file
+    from toolkit.spec.rewards import load_rewardspec
+
+    if manifest is None:
+        return None
+    named = load_rewardspec(loaded.rewards_path).rulespec_path
+    if sha256_file(named) != sha256_file(manifest.rules.path):
+        raise loaded.error(("rewards",), f"the reward spec judges by {named}, but the dataset was labelled by other "
+                                         f"rules ({manifest.rules.path}); point the reward spec's rulespec at the "
+                                         "dataset's rule spec")
+    return manifest.rules
 
 
 def finish(run: Run, trainer) -> None:
@@ -109,7 +129,7 @@ def evaluate_run(run: Run, trainer) -> dict[str, Any]:
         acc = action_accuracy(model, run.tokenizer, data, run.parser, ev.method, ev.batch_size,
                               ev.max_new_tokens, ev.max_samples)
         acc["seconds"] = round(time.time() - t0, 2)
-        ceiling = common.ceiling(loaded.dataset_path, ev.split)
+        ceiling = common.ceiling(run.manifest, ev.split)
         metrics.update({"split": ev.split, "method": ev.method, "action_accuracy": acc["accuracy"],
                         "ceiling": ceiling,
                         "fraction_of_ceiling": None if not ceiling else acc["accuracy"] / ceiling,

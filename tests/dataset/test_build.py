@@ -189,3 +189,56 @@ def test_ray_executor_gives_the_same_bytes(built, tmp_path):
         ray.shutdown()
     a, b = files_of(out), files_of(tmp_path / "ray")
     assert [k for k in a if a[k] != b.get(k)] == []
+
+
+def _copy_build(built, folder: Path) -> Path:
+    import shutil
+    out, _ = built
+    shutil.copytree(out, folder)
+    return folder
+
+
+def test_a_damaged_shard_is_simulated_again(built, tmp_path, monkeypatch):
+    """A truncated shard (a disk that filled, a copy cut short) is simulated again; the build
+    then gives the same bytes. (Simulation is replaced by the stored shard: the loop is tested
+    here, real resumption by test_killed_build_resumes_to_the_same_result.)"""
+    import toolkit.dataset.build as build_module
+
+    out, _ = built
+    copy = _copy_build(built, tmp_path / "d")
+    shard = copy / "shards" / "episode-00001.json"
+    whole = shard.read_bytes()
+    shard.write_bytes(whole[: len(whole) // 2])
+    calls = []
+
+    def restore(plan, todo, advance, executor, address, retries):
+        calls.append(list(todo))
+        for e in todo:
+            (plan.shards / f"episode-{e:05d}.json").write_bytes(whole)
+
+    monkeypatch.setattr(build_module, "_simulate", restore)
+    result = build(SPEC, SMALL, copy, workers=1, progress=False)
+    assert calls == [[], [1]] and result.simulated == 1 and result.reused == 2
+    a, b = files_of(out), files_of(copy)
+    assert [k for k in a if a[k] != b.get(k)] == [] and a.keys() == b.keys()
+    assert b["inputs/rules.yaml"] == (ROOT / "rulespecs" / "deconfliction.yaml").read_bytes()
+
+
+def test_a_failing_episode_is_retried_then_reported_and_the_shards_are_kept(built, tmp_path, monkeypatch):
+    import toolkit.dataset.build as build_module
+
+    copy = _copy_build(built, tmp_path / "d")
+    (copy / "shards" / "episode-00002.json").unlink()
+    before = files_of(copy)
+    attempts = []
+
+    def broken(task):
+        attempts.append(task.episode)
+        raise OSError("BlueSky crashed")
+
+    monkeypatch.setattr(build_module, "simulate", broken)
+    r = runner.invoke(app, ["build-dataset", str(SPEC), "--out", str(copy), "--set", "episodes=3", "--workers", "1",
+                            "--quiet"])
+    assert r.exit_code == 2 and "1 of 1 episodes failed after 2 attempts" in r.output
+    assert "episode 2: OSError: BlueSky crashed" in r.output and attempts == [2, 2]
+    assert files_of(copy) == before

@@ -7,11 +7,15 @@ from typing import Any
 
 import yaml
 
-PACKAGES = ("toolkit", "bluesky-simulator", "durable-rules", "datasets", "pyarrow", "numpy", "jinja2", "pydantic")
+PACKAGES = ("bluesky-simulator", "durable-rules", "datasets", "pyarrow", "numpy", "jinja2", "pydantic")
 
 
 def package_versions() -> dict[str, str | None]:
-    out = {}
+    """The toolkit's own version (from the package: the distribution's name is not the import
+    name, and a source checkout has no installed metadata) and its main dependencies'."""
+    from toolkit import __version__
+
+    out: dict[str, str | None] = {"toolkit": __version__}
     for name in PACKAGES:
         try:
             out[name] = metadata.version(name)

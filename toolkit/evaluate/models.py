@@ -26,14 +26,13 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.shipped import root as shipped_root
-from toolkit.spec.manifest import LoadedManifest, RuleSetup, read_manifest
+from toolkit.spec.manifest import RUN_MANIFEST, LoadedManifest, RuleSetup, read_manifest
 
 ROOT = shipped_root()
 DEFAULT_RULES = ROOT / "rulespecs" / "deconfliction.yaml"
 DEFAULT_DESCRIPTORS = ROOT / "rulespecs" / "descriptors.yaml"
 DEFAULT_TEMPLATES = ROOT / "templates"
 DEFAULT_REWARDS = ROOT / "rulespecs" / "rewards.yaml"
-RUN_MANIFEST = "dataset_manifest.json"   # a run's copy of its dataset's manifest (train/common.py)
 HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
 
 

@@ -27,6 +27,7 @@ from toolkit.files import is_inside, write_json
 from toolkit.spec.source import SpecError, dotted
 
 MANIFEST = "manifest.json"
+RUN_MANIFEST = "dataset_manifest.json"   # a training run's copy of its dataset's manifest
 INPUTS = "inputs"
 FORMAT = 1
 MAX_BYTES = 16 * 2**20   # a manifest is a few kB; anything near this is not one
@@ -159,5 +160,5 @@ def rule_setup(path: str | os.PathLike, parameters: dict[str, Any], seed: int) -
     return RuleSetup(path=Path(path), parameters=parameters, seed=seed)
 
 
-__all__ = ["DatasetManifest", "Hashes", "INPUTS", "LoadedManifest", "MANIFEST", "RuleSetup", "read_manifest",
+__all__ = ["DatasetManifest", "Hashes", "INPUTS", "LoadedManifest", "MANIFEST", "RUN_MANIFEST", "RuleSetup", "read_manifest",
            "rule_setup", "write_manifest"]

@@ -7,7 +7,6 @@ line in the message.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import sys
@@ -18,16 +17,14 @@ import yaml
 
 from toolkit.files import write_atomic, write_json
 from toolkit.spec.experiment import LoadedExperiment, check_keys
-from toolkit.spec.manifest import INPUTS, MANIFEST, LoadedManifest, read_manifest
+from toolkit.spec.manifest import INPUTS, MANIFEST, RUN_MANIFEST, LoadedManifest, read_manifest
 from toolkit.spec.source import SpecError
 
-RUN_MANIFEST = "dataset_manifest.json"   # the run's copy of its dataset's manifest (read by evaluate)
 RESERVED = {
     "output_dir": "set output_dir at the top level of the experiment, not under trainer",
     "reward_weights": "reward weights live in the reward spec (components[].weight)",
 }
-LORA_RUN_MANIFEST = "dataset_manifest.json"   # the run's copy of its dataset's manifest (read by evaluate)
-RESERVED = {"base_model_name_or_path": "the base model is model.name (or model.tiny)"}
+LORA_RESERVED = {"base_model_name_or_path": "the base model is model.name (or model.tiny)"}
 
 
 def build_config(loaded: LoadedExperiment, cls, **extra):

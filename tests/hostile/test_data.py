@@ -441,3 +441,31 @@ def test_a_non_editable_install_carries_the_shipped_files(tmp_path):
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == [str(shipped), str(shipped / "templates")]
     assert list(elsewhere.iterdir()) == []
+
+
+_STATE: dict[str, int] = {}
+
+
+def _init(offset: int) -> None:
+    _STATE["offset"] = offset
+
+
+def _offset_worker(task: int) -> dict:
+    if task == 1:
+        raise ValueError("always")
+    return {"value": task + _STATE["offset"], "pid": os.getpid()}
+
+
+def test_the_executor_on_ray_runs_init_and_retries():
+    ray = pytest.importorskip("ray")
+    from toolkit.sim.executor import run_all
+
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        records = run_all([0, 1, 2], _offset_worker, workers=1, retries=1, init=_init, initargs=(100,),
+                          executor="ray")
+    finally:
+        ray.shutdown()
+    assert [r.get("value") for r in records] == [100, None, 102]
+    assert records[1]["attempts"] == 2 and records[1]["error"] == "ValueError: always"
+    assert records[0]["pid"] != os.getpid()

@@ -65,8 +65,8 @@ def run_all(tasks: Sequence[Any], worker: Callable[[Any], dict], workers: int, r
     """Every task's final record, in task order (see the module docstring).
 
     `progress(record)` is called once per task as it settles, in completion order; it may trim
-    the record (drop a payload it has stored). `identity(task)` gives the fields of the record
-    made for a task whose worker died. `executor`: "process" (local, `workers` processes) or
+    the record (drop a payload it has stored). `identity(task)` gives fields every record of the
+    task starts from (the only ones of a task whose worker died). `executor`: "process" (local, `workers` processes) or
     "ray" (the cluster at `address`, or a local Ray)."""
     if executor not in EXECUTORS:
         raise ValueError(f"unknown executor {executor!r} ({' | '.join(EXECUTORS)})")
@@ -101,7 +101,7 @@ def run_all(tasks: Sequence[Any], worker: Callable[[Any], dict], workers: int, r
         if init:
             init(*initargs)
         for i in range(len(tasks)):
-            while settle(i, _call(worker, attempt(i))):
+            while settle(i, {**identity(tasks[i]), **_call(worker, attempt(i))}):
                 pass
     else:
         _run_pool(tasks, worker, attempt, settle, identity, workers, init, initargs)

@@ -77,7 +77,7 @@ def is_inside(path: str | os.PathLike, folder: str | os.PathLike) -> bool:
 def staging_folder(target: str | os.PathLike) -> Iterator[Path]:
     """A fresh temp folder beside `target` (same parent, so the switch is a rename); removed
     again if the block fails, so a failed write leaves nothing behind."""
-    target = Path(target)
+    target = Path(target).resolve()
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.new-{os.getpid()}-"))
     os.chmod(tmp, 0o777 & ~_umask())
@@ -136,7 +136,7 @@ def switch_in(new: str | os.PathLike, target: str | os.PathLike) -> None:
 
 # -- one writer per output folder ------------------------------------------------------------
 def lock_path(target: str | os.PathLike) -> Path:
-    target = Path(target)
+    target = Path(target).resolve()
     return target.with_name(f".{target.name}.lock")
 
 

@@ -139,6 +139,7 @@ def publish(out: Path, by_split: dict[str, list[dict]], fields: dict[str, Any], 
     disable_progress_bar()
     stats = statistics(by_split)
     content = sha256_text(json.dumps(by_split, sort_keys=True))
+    fields = dict(fields)
     files = fields.pop("files")
     with staging_folder(out) as tmp:
         dd = to_dataset_dict(by_split, content)

@@ -2,6 +2,7 @@
 
 import json
 import random
+import shutil
 
 import pytest
 import yaml
@@ -20,8 +21,9 @@ def dataset(tmp_path_factory, root=None):
     of the shipped spec (no simulation needed)."""
     from pathlib import Path
 
-    from toolkit.dataset.assemble import label_and_render, publish
+    from toolkit.dataset.assemble import Inputs, label_and_render, publish
     from toolkit.prompts import load_renderer
+    from toolkit.spec.manifest import RuleSetup
 
     root = Path(__file__).resolve().parents[2]
     spec = root / "rulespecs" / "deconfliction.yaml"
@@ -39,9 +41,10 @@ def dataset(tmp_path_factory, root=None):
     out = tmp_path_factory.mktemp("ds") / "d"
     out.mkdir()
     by_split = {"train": label_and_render(raw[:150], engine, renderer), "test": label_and_render(raw[150:], engine, renderer)}
-    publish(out, by_split, {"name": "t", "seed": 0, "rule_overrides": {}, "descriptor_overrides": {},
-                            "spec": {"rules": str(spec), "descriptors": str(root / "rulespecs" / "descriptors.yaml"),
-                                     "templates": str(root / "templates")}}, False, "test")
+    publish(out, by_split, {"name": "t", "command": "test", "seed": 0, "episodes": 4,
+                            "episode_splits": {str(e): "train" for e in range(4)}, "simulation": {}, "spec": {},
+                            "rule_parameters": engine.parameters, "descriptor_overrides": {}, "files": {}},
+            Inputs(RuleSetup(path=spec), root / "rulespecs" / "descriptors.yaml", root / "templates"), parquet=False)
     return out, spec, by_split
 
 
@@ -80,5 +83,6 @@ def test_impact_refuses_a_dataset_with_a_bad_observation(dataset, tmp_path):
     bad = tmp_path / "bad"
     type(dd)({"train": dd["train"], "test": broken}).save_to_disk(str(bad))
     (bad / "manifest.json").write_text((out / "manifest.json").read_text())
+    shutil.copytree(out / "inputs", bad / "inputs")   # the manifest names the dataset's own input copies
     r = runner.invoke(app, ["rules", "impact", str(spec), str(spec), "--dataset", str(bad)])
     assert r.exit_code == 2 and "row 3 of split 'test'" in r.output, r.output

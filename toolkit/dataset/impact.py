@@ -17,7 +17,8 @@ from typing import Any
 from toolkit.dataset.assemble import determinability, label_and_render
 from toolkit.dataset.relabel import RAW, _parameters
 from toolkit.prompts import load_renderer
-from toolkit.rules import load_engine
+from toolkit.rules import load_rules
+from toolkit.spec.manifest import read_manifest, rule_setup
 from toolkit.spec.observation import Observation
 from toolkit.spec.source import SpecError
 
@@ -38,17 +39,14 @@ def impact(old: str | Path, new: str | Path, dataset: str | Path, new_overrides:
     from datasets import load_from_disk
 
     dataset = Path(dataset)
-    manifest_path = dataset / "manifest.json"
-    if not manifest_path.is_file():
-        raise SpecError("not a toolkit dataset (no manifest.json)", dataset)
-    manifest = json.loads(manifest_path.read_text())
-    params = manifest.get("rule_overrides") or {}
-    seed = manifest.get("seed", 0)
-    engines = [load_engine(p, {**{k: v for k, v in params.items() if k in _parameters(Path(p))}, **extra}, seed=seed)
+    manifest = read_manifest(dataset)
+    setup = manifest.rules
+    engines = [load_rules(rule_setup(p, {**{k: v for k, v in setup.parameters.items() if k in _parameters(Path(p))},
+                                         **extra}, setup.seed))
                for p, extra in ((old, {}), (new, new_overrides or {}))]
-    spec = manifest["spec"]
-    renderer = load_renderer(descriptors=spec["descriptors"], templates=spec["templates"],
-                             parameters=engines[1].parameters, overrides=manifest.get("descriptor_overrides") or None)
+    renderer = load_renderer(descriptors=manifest.descriptors, templates=manifest.templates,
+                             parameters=engines[1].parameters,
+                             overrides=manifest.manifest.descriptor_overrides or None)
     dd = load_from_disk(str(dataset))
     confusion: dict[str, Counter] = {}
     pairs: Counter = Counter()

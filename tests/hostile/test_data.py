@@ -68,7 +68,7 @@ def make_dataset(folder: Path, parameters: dict | None = None, descriptor_overri
               "episode_splits": {str(e): s for e, s in splits.items()}, "simulation": {}, "spec": {},
               "rule_parameters": engine.parameters, "descriptor_overrides": descriptor_overrides or {},
               "files": {"rules": "x", **renderer.hashes()}}
-    publish(folder, by_split, fields, Inputs(setup, DESCRIPTORS, TEMPLATES), parquet=False)
+    publish(folder, by_split, fields, Inputs(setup, DESCRIPTORS, renderer), parquet=False)
     return folder
 
 

@@ -44,7 +44,7 @@ def dataset(tmp_path_factory, root=None):
     publish(out, by_split, {"name": "t", "command": "test", "seed": 0, "episodes": 4,
                             "episode_splits": {str(e): "train" for e in range(4)}, "simulation": {}, "spec": {},
                             "rule_parameters": engine.parameters, "descriptor_overrides": {}, "files": {}},
-            Inputs(RuleSetup(path=spec), root / "rulespecs" / "descriptors.yaml", root / "templates"), parquet=False)
+            Inputs(RuleSetup(path=spec), root / "rulespecs" / "descriptors.yaml", renderer), parquet=False)
     return out, spec, by_split
 
 

@@ -165,26 +165,23 @@ def publish(out: Path, by_split: dict[str, list[dict]], fields: dict[str, Any], 
 
 class Inputs:
     """The files labels and prompts come from, copied into every dataset (`inputs/`), so that a
-    dataset is self-contained and its manifest names only files inside it."""
+    dataset is self-contained and its manifest names only files inside it. The templates are
+    the files the renderer's loader may read (and hashes): none that resolves outside the folder."""
 
     MAX_FILES, MAX_BYTES = 1000, 64 * 2**20
 
-    def __init__(self, rules: RuleSetup, descriptors: Path, templates: Path):
-        self.rules, self.descriptors, self.templates = rules, Path(descriptors), Path(templates)
+    def __init__(self, rules: RuleSetup, descriptors: Path, renderer):
+        self.rules, self.descriptors, self.renderer = rules, Path(descriptors), renderer
+
+    @property
+    def templates(self) -> Path:
+        return Path(self.renderer.templates)
 
     def template_files(self) -> list[Path]:
-        """The templates folder's non-hidden regular files that resolve inside it (what the
-        renderer hashes), bounded in number and size."""
-        folder = self.templates.resolve()
-        found, size = [], 0
-        for p in sorted(folder.rglob("*")):
-            if p.name.startswith(".") or not p.is_file() or not p.resolve().is_relative_to(folder):
-                continue
-            found.append(p)
-            size += p.stat().st_size
-            if len(found) > self.MAX_FILES or size > self.MAX_BYTES:
-                raise ValueError(f"{folder}: more than {self.MAX_FILES} files or {self.MAX_BYTES // 2**20} MiB: "
-                                 "not a templates folder")
+        found = self.renderer.environment.loader.files()
+        if len(found) > self.MAX_FILES or sum(p.stat().st_size for p in found) > self.MAX_BYTES:
+            raise ValueError(f"{self.templates}: more than {self.MAX_FILES} files or {self.MAX_BYTES // 2**20} MiB: "
+                             "not a templates folder")
         return found
 
     def copy_into(self, folder: Path) -> dict[str, Any]:
@@ -194,7 +191,7 @@ class Inputs:
         shutil.copyfile(self.rules.path, base / "rules.yaml")
         shutil.copyfile(self.descriptors, base / "descriptors.yaml")
         for p in self.template_files():
-            target = base / "templates" / p.relative_to(self.templates.resolve())
+            target = base / "templates" / p.relative_to(self.templates)
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(p, target)
         return {"rules": self.rules.model_copy(update={"path": Path(INPUTS, "rules.yaml")}),

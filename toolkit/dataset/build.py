@@ -225,7 +225,7 @@ def assemble(plan: Plan, docs: dict[int, dict], timing: dict[str, float]) -> dic
         "seed": s.seed, "episodes": s.episodes, "episode_splits": {str(e): name for e, name in sorted(split.items())},
         "simulation": plan.simulation, "rule_parameters": plan.engine.parameters,
         "descriptor_overrides": s.descriptor_overrides, "files": files},
-        Inputs(plan.rules, plan.loaded.descriptors, plan.loaded.templates), s.output.parquet, carry=("shards", LOCK))
+        Inputs(plan.rules, plan.loaded.descriptors, plan.renderer), s.output.parquet, carry=("shards", LOCK))
     timing["write_s"] = time.perf_counter() - t
     return {k: len(v) for k, v in by_split.items()}
 

@@ -47,10 +47,10 @@ def relabel(dataset: str | Path, out: str | Path | None = None, rules: str | Pat
     engine = load_rules(setup)
     if descriptor_overrides is None:
         descriptor_overrides = {} if descriptors else dict(m.descriptor_overrides)
-    inputs = Inputs(setup, Path(descriptors).resolve() if descriptors else old.descriptors,
-                    Path(templates).resolve() if templates else old.templates)
-    renderer = load_renderer(descriptors=inputs.descriptors, templates=inputs.templates,
-                             parameters=engine.parameters, overrides=descriptor_overrides or None)
+    descriptors_path = Path(descriptors).resolve() if descriptors else old.descriptors
+    renderer = load_renderer(descriptors=descriptors_path, templates=Path(templates).resolve() if templates
+                             else old.templates, parameters=engine.parameters, overrides=descriptor_overrides or None)
+    inputs = Inputs(setup, descriptors_path, renderer)
     _check_output(out, dataset, in_place, inputs)
     dd = load_from_disk(str(dataset))
     by_split = {}

@@ -212,20 +212,20 @@ def test_relabel_into_a_folder_that_is_not_a_dataset_touches_nothing(dataset, tm
 
 
 @pytest.mark.parametrize("setting, message", [
-    ("safe_distanse_m=800", "no such field"),
-    ("safe_distance_m=.nan", "must be a finite number"),
-    ("safe_distance_m=.inf", "must be a finite number"),
+    ("safe_distanse_m=800", "did you mean 'safe_distance_m'"),
+    ("safe_distance_m=.nan", "finite number"),
+    ("safe_distance_m=.inf", "finite number"),
 ])
 def test_relabel_rejects_bad_parameters(dataset, tmp_path, setting, message):
     before = tree(dataset)
-    r = runner.invoke(app, ["relabel", str(dataset), "--out", str(tmp_path / "re"), "--set", setting])
+    r = runner.invoke(app, ["relabel", str(dataset), "--out", str(tmp_path / "re"), "--param", setting])
     assert r.exit_code == 2 and message in r.output and r.output.startswith("error: ")
     assert not (tmp_path / "re").exists() and tree(dataset) == before
     assert list(tmp_path.iterdir()) == []
 
 
 def test_relabel_records_what_it_applied_so_relabelling_again_changes_nothing(dataset, tmp_path):
-    r = runner.invoke(app, ["relabel", str(dataset), "--out", str(tmp_path / "re"), "--set", "safe_distance_m=800"])
+    r = runner.invoke(app, ["relabel", str(dataset), "--out", str(tmp_path / "re"), "--param", "safe_distance_m=800"])
     assert r.exit_code == 0, r.output
     m = read_manifest(tmp_path / "re").manifest
     assert m.rules.parameters == {"decision_interval_s": 5.0, "safe_distance_m": 800.0} and m.rules.seed == 3
@@ -249,11 +249,11 @@ def test_relabel_in_place_is_switched_whole_and_verified(copy, monkeypatch):
         raise RuntimeError("disk full")
 
     monkeypatch.setattr(assemble, "read_manifest", broken)
-    r = runner.invoke(app, ["relabel", str(copy), "--set", "safe_distance_m=800"])
+    r = runner.invoke(app, ["relabel", str(copy), "--param", "safe_distance_m=800"])
     assert r.exit_code == 2 and "disk full" in r.output
     assert tree(copy) == before and sorted(p.name for p in copy.parent.iterdir()) == ["ds"]
     monkeypatch.undo()
-    r = runner.invoke(app, ["relabel", str(copy), "--set", "safe_distance_m=800"])
+    r = runner.invoke(app, ["relabel", str(copy), "--param", "safe_distance_m=800"])
     assert r.exit_code == 0, r.output
     assert read_manifest(copy).manifest.rules.parameters["safe_distance_m"] == 800.0
     assert sorted(p.name for p in copy.parent.iterdir()) == ["ds"]

@@ -3,7 +3,6 @@ that loads a rule spec: keys walked through the spec model, values read as bound
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
@@ -202,9 +201,10 @@ def test_param_typos_fail_before_any_simulation(tmp_path, args):
 
 
 def test_relabel_param_is_checked_and_set_is_refused_with_a_hint(tmp_path):
-    dataset = tmp_path / "ds"
-    dataset.mkdir()
-    (dataset / "manifest.json").write_text(json.dumps({"spec": {"rules": str(RULES)}}))
+    from tests.hostile.test_data import make_dataset, tree
+
+    dataset = make_dataset(tmp_path / "ds")
+    before = tree(dataset)
     code, out = _run(["relabel", str(dataset), "--set", "safe_distance_m=800"])
     assert code == 2 and out == f"error: {dataset}: relabel reads no spec file to --set; rule parameters are " \
                                 "--param NAME=VALUE\n"
@@ -212,7 +212,7 @@ def test_relabel_param_is_checked_and_set_is_refused_with_a_hint(tmp_path):
     assert code == 2 and "did you mean 'safe_distance_m'?" in out
     code, out = _run(["relabel", str(dataset), "--param", "safe_distance_m=.nan"])
     assert code == 2 and "not a finite number" in out
-    assert sorted(p.name for p in dataset.iterdir()) == ["manifest.json"]
+    assert tree(dataset) == before
 
 
 def test_param_on_rules_diff_sets_new_only():

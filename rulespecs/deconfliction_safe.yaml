@@ -20,7 +20,13 @@ description: >
   the next waypoint, cruise or follow the threats within the safe distance; near it, yield to
   traffic ahead on the same or another route, a joint speed-based tie-break inside the collision
   distance, else clear the waypoint; then the speed-limit override.
-actions: [accelerate, hold, decelerate]
+# The vocabulary, in prompt order: what the prompts say each action does, and its effect in
+# the simulator (speed_steps: the target speed moves by that many accel * interval steps).
+# `actions: [accelerate, hold, decelerate]` means the same (the documented defaults).
+actions:
+  accelerate: {description: increase the speed, speed_steps: 1}
+  hold: {description: keep the current speed, speed_steps: 0}
+  decelerate: {description: reduce the speed, speed_steps: -1}
 hit_policy: FIRST
 
 parameters:
@@ -136,13 +142,12 @@ rules:
 
 overrides:
   - id: speed_limit
+    # next_speed(action): the target speed the selected action asks for (see `actions`)
     when: >
-      (action == 'accelerate'
-       and ownship.speed_mps + ownship.accel_mps2 * decision_interval_s > ownship.max_speed_mps)
-      or (action == 'decelerate'
-       and ownship.speed_mps - ownship.accel_mps2 * decision_interval_s < ownship.min_speed_mps)
+      next_speed(action) > max(ownship.speed_mps, ownship.max_speed_mps)
+      or next_speed(action) < min(ownship.speed_mps, ownship.min_speed_mps)
     then: hold
-    description: an action that would leave [min, max] speed becomes hold
+    description: an action that would take the speed (further) beyond [min, max] becomes hold
 
 examples:
   defaults:

@@ -11,11 +11,12 @@
 #   collision_risk  intruders[0].distance_m <= collision_distance_m -> intruder_distance edge 0
 #   speed_advantage own - closest intruder speed >, <, == 0      -> intruder_relative_speed point 0
 #   far_clear_*     speed_mps < / >= desired_speed_mps           -> speed_vs_desired edge 0 (left-closed)
-#   speed_limit     speed +- accel * decision_interval_s beyond max / min -> *_headroom edge 0
+#   speed_limit     next_speed(action) beyond max / min               -> *_headroom edge 0
 # `toolkit describe --list` prints every bin; `toolkit describe NAME VALUE` one lookup.
 #
 # A descriptor:
-#   quantity  what the templates pass to `describe` (documentation; templates/user.j2 computes it)
+#   quantity  what the templates pass to `describe` (documentation; templates/user.j2 computes it;
+#             next_speed('<action>') is templates' next_speed.<action>)
 #   unit      the quantity's unit
 #   closed    which bin an edge value falls in: right = (lo, hi], left = [lo, hi)
 #   edges     strictly increasing: a number, a rule parameter name, or `k * name`
@@ -73,18 +74,20 @@ descriptors:
     points: {0: the same speed}
 
   accel_headroom:
-    # the speed-limit override: accelerate becomes hold when speed + accel * interval > max.
+    # the speed-limit override: accelerate becomes hold when its next speed is above max.
     # Per drone (accel differs by configuration), so the quantity is the margin left after
-    # one acceleration and the edge is 0; computed in the rule's own order, so it is exact
-    quantity: ownship.max_speed_mps - (ownship.speed_mps + ownship.accel_mps2 * decision_interval_s)
+    # one acceleration and the edge is 0; next_speed is the rule's own quantity (the rule
+    # spec's `actions`), so it is exact. A quantity's next_speed('<action>') must name an
+    # action of the rule spec
+    quantity: ownship.max_speed_mps - next_speed('accelerate')
     unit: m/s
     closed: left                       # reaching the maximum exactly is allowed
     edges: [0]
     labels: [would take it above, would keep it at or below]
 
   decel_headroom:
-    # decelerate becomes hold when speed - accel * interval < min
-    quantity: (ownship.speed_mps - ownship.accel_mps2 * decision_interval_s) - ownship.min_speed_mps
+    # decelerate becomes hold when its next speed is below min
+    quantity: next_speed('decelerate') - ownship.min_speed_mps
     unit: m/s
     closed: left
     edges: [0]

@@ -43,8 +43,9 @@ def _engine(spec: Path, sets, params, seed: int = 0, engine: EngineName = Engine
     return load_engine(spec, _overrides(spec, sets, params), seed=seed, engine=engine.value)
 
 
-def read_observations(path: Path) -> list[Observation]:
-    """Observations from a JSON Lines file; a bad line names the file and line."""
+def read_observations(path: Path, compiled=None) -> list[Observation]:
+    """Observations from a JSON Lines file; a bad line names the file and line. With a
+    compiled spec, every `last_action` must be one of its actions."""
     if not path.is_file():
         raise SpecError("file not found", path)
     if path.stat().st_size > MAX_OBSERVATION_BYTES:
@@ -59,6 +60,8 @@ def read_observations(path: Path) -> list[Observation]:
             continue
         try:
             out.append(Observation.model_validate_json(line))
+            if compiled is not None:
+                compiled.check_observation(out[-1])
         except ValueError as exc:
             err = exc.errors()[0] if hasattr(exc, "errors") else {"loc": (), "msg": str(exc)}
             raise SpecError(err["msg"], path, n, ".".join(str(x) for x in err["loc"])) from None
@@ -195,7 +198,8 @@ def decide(spec: Path, input: Path = typer.Option(..., "--input", "-i", help="ob
            param: Optional[list[str]] = Param, seed: int = Seed):
     """One decision per observation, in input order: action, rule_id, selected, override_id."""
     output_path(output_)
-    decisions = _engine(spec, set_, param, seed, engine).decide_batch(read_observations(input))
+    eng = _engine(spec, set_, param, seed, engine)
+    decisions = eng.decide_batch(read_observations(input, eng.compiled))
     output("".join(json.dumps(d.to_dict()) + "\n" for d in decisions), output_)
 
 
@@ -230,7 +234,7 @@ def explain(spec: Path, input: Path = typer.Option(..., "--input", "-i"), index:
             set_: Optional[list[str]] = Set, param: Optional[list[str]] = Param, seed: int = Seed):
     """Which features and rule conditions held for each observation, and why that rule fired."""
     eng = _engine(spec, set_, param, seed)
-    observations = read_observations(input)
+    observations = read_observations(input, eng.compiled)
     if index is not None and not 0 <= index < len(observations):
         raise SpecError(f"--index {index} is out of range: the file has {len(observations)} observations", input)
     chosen = range(len(observations)) if index is None else [index]
@@ -255,6 +259,8 @@ def _shown(value) -> str:
 
 
 @rules_app.command()
-def schema():
+@friendly
+def schema(spec: Optional[Path] = typer.Argument(None, help="a rule spec: `last_action` is one of its actions")):
     """The observation JSON Schema (the engine's input)."""
-    typer.echo(json_schema())
+    from toolkit.spec.rules import load_rulespec
+    typer.echo(json_schema(load_rulespec(spec).actions.names if spec else None))

@@ -59,7 +59,8 @@ class Plan:
             raise SpecError(f"fails `toolkit rules check` ({len(findings)} findings; first: {f.kind}: {f.message})",
                             self.loaded.rules)
         self.renderer = load_renderer(descriptors=self.loaded.descriptors, templates=self.loaded.templates,
-                                      parameters=self.engine.parameters, overrides=s.descriptor_overrides or None)
+                                      parameters=self.engine.parameters, overrides=s.descriptor_overrides or None,
+                                      actions=self.engine.compiled.actions)
         self.simulation = {  # what the shards depend on; labels and prompts are not part of it
             "scenario_digest": self.scenario.digest, "rules_sha256": sha256_file(self.loaded.rules),
             "rule_parameters": self.rule_parameters, "seed": s.seed}

@@ -38,7 +38,8 @@ def relabel(dataset: str | Path, out: str | Path | None = None, rules: str | Pat
     engine = load_engine(rules, {k: v for k, v in params.items() if k in _parameters(rules)}, seed=old["seed"])
     renderer = load_renderer(descriptors=descriptors or spec["descriptors"], templates=templates or spec["templates"],
                              parameters=engine.parameters,
-                             overrides=descriptor_overrides or old.get("descriptor_overrides") or None)
+                             overrides=descriptor_overrides or old.get("descriptor_overrides") or None,
+                             actions=engine.compiled.actions)
     dd = load_from_disk(str(dataset))
     by_split = {}
     for split in dd:

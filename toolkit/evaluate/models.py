@@ -262,8 +262,10 @@ class PromptSetup:
 
     def renderer(self):
         from toolkit.prompts import load_renderer
+        from toolkit.spec.rules import load_rulespec
         return load_renderer(descriptors=self.descriptors, templates=self.templates,
-                             parameters=self.rule_parameters, overrides=self.descriptor_overrides or None)
+                             parameters=self.rule_parameters, overrides=self.descriptor_overrides or None,
+                             actions=load_rulespec(self.rules).actions)
 
     def template_hashes(self) -> dict[str, str]:
         return self.renderer().hashes()

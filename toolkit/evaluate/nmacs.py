@@ -18,7 +18,15 @@ from typing import Any
 from toolkit.evaluate.models import EvaluationError
 from toolkit.sim.forensics import DEG_M, last_rule, summarize
 
-ACTION_COLOURS = {"accelerate": "#1f77b4", "hold": "#7f7f7f", "decelerate": "#ff7f0e", None: "#d62728"}
+PALETTE = ("#1f77b4", "#7f7f7f", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf")
+NO_ACTION = "#d62728"   # before a drone's first decision
+
+
+def action_colours(events: list[dict[str, Any]]) -> dict[str | None, str]:
+    """A colour per action the tracks carry, in order of first appearance (the actions are the
+    rule spec's, whatever their names)."""
+    seen = dict.fromkeys(p[3] for e in events for a in e["agents"] for p in e["tracks"][a] if p[3] is not None)
+    return {**{a: PALETTE[k % len(PALETTE)] for k, a in enumerate(seen)}, None: NO_ACTION}
 
 
 def load_nmacs(path: str | Path) -> list[dict[str, Any]]:
@@ -89,6 +97,7 @@ def plot_encounters(events: list[dict[str, Any]], folder: str | Path) -> list[Pa
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     written = []
+    colours = action_colours(events)
     for k, e in enumerate(events):
         tracks = e["tracks"]
         ends = [tracks[a][-1] for a in e["agents"]]
@@ -99,11 +108,11 @@ def plot_encounters(events: list[dict[str, Any]], folder: str | Path) -> list[Pa
             pts = tracks[a]
             xy = [((p[2] - lon0) * DEG_M * c / 1000, (p[1] - lat0) * DEG_M / 1000, p[3]) for p in pts]
             for (x0, y0, act), (x1, y1, _) in zip(xy, xy[1:]):
-                ax.plot([x0, x1], [y0, y1], color=ACTION_COLOURS.get(act, "#d62728"), lw=2.5)
+                ax.plot([x0, x1], [y0, y1], color=colours.get(act, NO_ACTION), lw=2.5)
             ax.scatter([xy[0][0]], [xy[0][1]], marker=marker, facecolor="none", edgecolor="k", s=40, zorder=3)
             ax.scatter([xy[-1][0]], [xy[-1][1]], marker=marker, color="k", s=40, zorder=3,
                        label=f"{a} ({e['routes'][e['agents'].index(a)]}): {last_rule(e, a)}")
-        for act, col in ACTION_COLOURS.items():
+        for act, col in colours.items():
             if act:
                 ax.plot([], [], color=col, lw=2.5, label=act)
         ax.add_patch(plt.Circle((0, 0), 0.075, fill=False, ls="--", color="r"))

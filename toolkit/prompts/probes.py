@@ -11,7 +11,7 @@ from toolkit.spec.observation import Observation
 
 _AIRCRAFT = dict(type="Google Wing Hummingbird", config="X", lat=33.15, lon=-96.82, alt_m=121.92,
                  heading_deg=90.0, speed_mps=30.0, route_id="R1", next_wpt_id="WP6",
-                 next_wpt_type="Intersection", dist_to_next_wpt_m=1500.0, last_action="hold")
+                 next_wpt_type="Intersection", dist_to_next_wpt_m=1500.0)
 _OWNSHIP = dict(_AIRCRAFT, id="P01", min_speed_mps=0.0, max_speed_mps=44.88, accel_mps2=1.71,
                 desired_speed_mps=33.0, sensing_range_m=1000.0)
 _INTRUDERS = [

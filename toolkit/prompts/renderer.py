@@ -19,8 +19,15 @@ file, so a message carries no trailing newline (the response is exactly
 
 Output depends only on the observation, the action and the files as loaded: the system
 prompt sees only `parameters` (the rule parameters), `actions` and `describe`, so it is
-rendered once; the response sees `action` as well and is rendered once per action; the user
-prompt sees `ownship` and `intruders` (closest first) as well.
+rendered once; the response sees `action` (the action's name) as well and is rendered once
+per action; the user prompt sees `ownship`, `intruders` (closest first) and `next_speed` as well.
+
+`actions` are the rule spec's declared actions in order, each a read-only mapping with
+`name`, `description` and its effect (`speed_steps`, `speed_change_mps`, `altitude_change_m`);
+`next_speed` maps each action's name to the target speed it asks for from this ownship
+(toolkit.spec.actions: the quantity the rule spec's `next_speed(...)` reads). A template that
+cannot render the spec's actions (it names an action the spec lacks) is refused at load,
+naming the template and the rule spec.
 """
 
 from __future__ import annotations
@@ -35,8 +42,9 @@ import jinja2
 from toolkit.files import sha256_file
 from toolkit.prompts import sandbox
 from toolkit.prompts.probes import probes
+from toolkit.spec.actions import ActionSet, default_action_set
 from toolkit.spec.descriptors import DescriptorError, DescriptorSet, load_descriptors
-from toolkit.spec.observation import ACTIONS, Observation
+from toolkit.spec.observation import Observation
 from toolkit.spec.rewards import ActionParser, ParserSpec
 from toolkit.spec.source import SpecError
 
@@ -94,17 +102,20 @@ def _template_error(exc: BaseException, file: str | os.PathLike | None = None) -
     return SpecError(message, file, line)
 
 
-def default_parser() -> ActionParser:
-    """The reward parser of a reward spec that declares none: the default pattern over the actions."""
-    return ActionParser(ParserSpec().pattern, list(ACTIONS))
+def default_parser(actions: ActionSet | None = None) -> ActionParser:
+    """The reward parser of a reward spec that declares none: the default pattern over the
+    actions (default: the documented default vocabulary)."""
+    return ActionParser(ParserSpec().pattern, list((actions or default_action_set()).names))
 
 
 class Renderer:
     """Renders the three messages of one sample; `load_renderer` builds it."""
 
     def __init__(self, descriptors: DescriptorSet, templates: str | os.PathLike, parameters: dict[str, float],
-                 parser: ActionParser | None = None):
+                 parser: ActionParser | None = None, actions: ActionSet | None = None):
         self.descriptors, self.templates = descriptors, Path(templates)
+        self.actions = actions = actions or default_action_set()
+        self._interval = parameters.get("decision_interval_s")
         if not self.templates.is_dir():
             raise SpecError("templates folder not found", self.templates)
         for name in TEMPLATES:
@@ -116,16 +127,21 @@ class Renderer:
             return self.describe(name, value)
 
         self.environment = env = sandbox.Sandbox(self.templates, {"describe": describe},
-                                                 {"parameters": dict(parameters), "actions": ACTIONS})
+                                                 {"parameters": dict(parameters),
+                                                  "actions": sandbox.freeze(actions.template_data())})
         env.filters["describe"] = sandbox.bounded_filter(lambda value, name: self.describe(name, value))
         sandbox.check_includes(env, TEMPLATES, lambda name: self._load(
             name, lambda: env.parse(env.loader.get_source(env, name)[0], name, str(self.templates / name))))
         self._system, self._user, self._response = (self._load(n, lambda: env.get_template(n)) for n in TEMPLATES)
-        self.system = self._render(self._system)
-        self._responses = {a: self._render(self._response, action=sandbox.freeze(a)) for a in ACTIONS}
-        self._check_responses(parser or default_parser())
-        for obs in probes():
-            self.user_prompt(obs)
+        try:
+            self.system = self._render(self._system)
+            self._responses = {a: self._render(self._response, action=sandbox.freeze(a)) for a in actions.names}
+            for obs in probes():
+                self.user_prompt(obs)
+        except SpecError as exc:
+            raise SpecError(f"{exc.message} (the templates cannot render the actions of {actions.file}: "
+                            f"{', '.join(actions.names)})", exc.file, exc.line, exc.field) from None
+        self._check_responses(parser or default_parser(actions))
 
     def _load(self, name: str, load):
         """`load()` (a parse or compile of template `name`), its errors naming the file."""
@@ -154,13 +170,14 @@ class Renderer:
             actions_of.setdefault(text, []).append(action)
         for text, actions in actions_of.items():
             if len(actions) > 1:
-                raise SpecError(f"actions {' and '.join(map(repr, actions))} render the same response {text!r}: "
-                                f"the target must determine the action", where)
+                raise SpecError(f"actions {' and '.join(map(repr, actions))} of {self.actions.file} render the "
+                                f"same response {text!r}: the target must determine the action", where)
         for action, text in self._responses.items():
             read = parser(text)
             if read != action:
-                raise SpecError(f"the response for {action!r} ({text!r}) reads back as "
-                                f"{'no single action' if read is None else repr(read)} with the reward parser "
+                raise SpecError(f"the response for {action!r} ({text!r}, an action of {self.actions.file}) reads "
+                                f"back as {'no single action' if read is None else repr(read)} with the reward "
+                                f"parser{' of ' + parser.file if parser.file else ''} "
                                 f"(pattern {parser.source_pattern!r})", where)
 
     def describe(self, name: str, value: float | None) -> str:
@@ -172,11 +189,14 @@ class Renderer:
     def user_prompt(self, observation: Observation | dict[str, Any]) -> str:
         obs = observation if isinstance(observation, Observation) else Observation.model_validate(observation)
         data = sandbox.freeze(obs)
-        return self._render(self._user, ownship=data["ownship"], intruders=data["intruders"])
+        own = obs.ownship
+        speeds = {} if self._interval is None else \
+            {"next_speed": sandbox.freeze(self.actions.next_speeds(own.speed_mps, own.accel_mps2, self._interval))}
+        return self._render(self._user, ownship=data["ownship"], intruders=data["intruders"], **speeds)
 
     def response(self, action: str) -> str:
         if action not in self._responses:
-            raise ValueError(f"unknown action {action!r}; expected one of {', '.join(ACTIONS)}")
+            raise ValueError(f"unknown action {action!r}; expected one of {', '.join(self.actions.names)}")
         return self._responses[action]
 
     def render(self, observation: Observation | dict[str, Any], action: str) -> Rendered:
@@ -202,8 +222,11 @@ class Renderer:
 
 def load_renderer(descriptors: str | os.PathLike = "rulespecs/descriptors.yaml",
                   templates: str | os.PathLike = "templates", parameters: dict[str, float] | None = None,
-                  overrides: dict[str, Any] | None = None, parser: ActionParser | None = None) -> Renderer:
+                  overrides: dict[str, Any] | None = None, parser: ActionParser | None = None,
+                  actions: ActionSet | None = None) -> Renderer:
     """Load and check descriptors (with `--set`-style overrides) and templates against rule
-    parameters, and the responses against the reward `parser` (default: `default_parser()`)."""
+    parameters and the rule spec's actions (default: the documented default vocabulary), and
+    the responses against the reward `parser` (default: `default_parser(actions)`)."""
     parameters = dict(parameters or {})
-    return Renderer(load_descriptors(descriptors, parameters, overrides), templates, parameters, parser)
+    return Renderer(load_descriptors(descriptors, parameters, overrides, actions), templates, parameters, parser,
+                    actions)

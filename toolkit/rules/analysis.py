@@ -300,7 +300,7 @@ class Analyzer(Session):
             findings += self._rule(k, rid, unique)
         for k, oid in enumerate(self.over_ids):
             findings += self._override(k, oid)
-        for a in self.compiled.spec.actions:
+        for a in self.compiled.actions.names:
             out = self.ask(d.decided, d.action == self.domain.string(a))
             if out.status == "unsat":
                 findings.append(Finding("unreachable-action", f"no observation gets action {a!r}"))

@@ -24,7 +24,6 @@ from typing import Any, Callable
 
 import numpy as np
 
-from toolkit.spec.observation import ACTIONS
 from toolkit.spec.expr import (ARITH, BOOL, CMP, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, STR, Expr, ExprError,
                                Scope, arith_chain)
 
@@ -263,7 +262,8 @@ class _Kernel(_Leaves):
     loop_field = "I[{attr!r}]"
     slot_field = "I[{attr!r}][{k}]"
 
-    def __init__(self):
+    def __init__(self, actions: list[str]):
+        self.actions = actions  # the spec's, in order: what X['action_code'] indexes
         self.lines: list[str] = []
         self.memo: dict[str, str] = {}
         self.features: dict[str, ast.AST] = {}  # feature name -> its tree, computed in the kernel
@@ -394,7 +394,7 @@ class _Kernel(_Leaves):
             same = pol == (sym == "==")
             return self.emit(f"(({a_t} & {b_t}) | ({a_f} & {b_f}))" if same else f"(({a_t} & {b_f}) | ({a_f} & {b_t}))")
         if typ == STR:
-            code = _action_code(left, right)
+            code = _action_code(left, right, self.actions)
             if code is not None:
                 return self.emit(f"(X['action_code'] {sym if pol else _NEG[sym]} {code})")
             (a, ka), (b, kb) = self.string(left, loop), self.string(right, loop)
@@ -434,12 +434,13 @@ class _Kernel(_Leaves):
 _NEG = {"<": ">=", "<=": ">", ">": "<=", ">=": "<", "==": "!=", "!=": "=="}
 
 
-def _action_code(left: ast.AST, right: ast.AST) -> int | None:
-    """`action == 'hold'` in a batch compares small integer codes, not strings (~10x faster)."""
+def _action_code(left: ast.AST, right: ast.AST, actions: list[str]) -> int | None:
+    """`action == '<name>'` in a batch compares small integer codes (indices into the spec's
+    actions), not strings (~10x faster)."""
     for name, const in ((left, right), (right, left)):
         if isinstance(name, ast.Name) and name.id == "action" and getattr(name, "_kind", None) == "X" \
                 and isinstance(const, ast.Constant) and isinstance(const.value, str):
-            return ACTIONS.index(const.value) if const.value in ACTIONS else -1
+            return actions.index(const.value) if const.value in actions else -1
     return None
 
 
@@ -499,7 +500,7 @@ def compile_table(exprs: dict[str, Expr], scope: Scope, seed: int,
         flat[rows] = [memo[p] for p in pairs]
         return out
 
-    k = _Kernel()
+    k = _Kernel(list(scope.actions))
     for name, e in (features or {}).items():
         mark_kinds(e.tree, scope)
         k.features[name] = e.tree

@@ -72,7 +72,7 @@ def diff(old: Engine, new: Engine, timeout: float = TIMEOUT_S) -> DiffReport:
     session = Session([old, new], timeout)
     a, b = session.specs
     before, after = _final(a, session.domain), _final(b, session.domain)
-    actions = list(dict.fromkeys([*old.spec.actions, *new.spec.actions, NONE]))
+    actions = list(dict.fromkeys([*old.compiled.actions.names, *new.compiled.actions.names, NONE]))
     found, unknown = [], []
     for x in actions:
         for y in actions:

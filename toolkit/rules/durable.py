@@ -519,7 +519,7 @@ class _Translator:
             # possible action, and durable picks the one of the event's `action`
             return _or(*[_and(_test("action", "==", a),
                               _flag(self.fields.precomputed(f"{key} @action={a}", fn, {"action": a}), True))
-                         for a in self.compiled.spec.actions])
+                         for a in self.compiled.actions.names])
         return _flag(self.fields.precomputed(key, fn, {}), True)
 
 

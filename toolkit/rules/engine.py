@@ -16,7 +16,6 @@ from typing import Any, Sequence
 import numpy as np
 
 from toolkit.rules.codegen import batch_inputs, compile_scalar, compile_table, fields_of, scalar_inputs
-from toolkit.spec.observation import ACTIONS
 from toolkit.spec.rules import CompiledSpec, load_rulespec
 
 
@@ -64,14 +63,15 @@ class Engine:
         self.compiled, self.seed = compiled, seed
         self.spec, self.parameters = compiled.spec, compiled.parameters
         self.rule_ids = [r.id for r, _ in compiled.rules]
+        self.actions = compiled.actions  # action codes index its names
         self.rule_actions = [r.then for r, _ in compiled.rules]
-        self._rule_codes = np.array([ACTIONS.index(a) for a in self.rule_actions], dtype=np.int8)
+        self._rule_codes = np.array([self.actions.index(a) for a in self.rule_actions], dtype=np.int8)
         rules = {r.id: e for r, e in compiled.rules}
         overrides = {r.id: e for r, e in compiled.overrides}
         self._features = compile_scalar(compiled.features, compiled.scope, seed)
         self._rules = compile_scalar(rules, compiled.scope, seed)
         self._overrides = compile_scalar(overrides, compiled.override_scope, seed)
-        self._override_codes = [ACTIONS.index(r.then) for r, _ in compiled.overrides]
+        self._override_codes = [self.actions.index(r.then) for r, _ in compiled.overrides]
         # decisions export only the features the overrides read; `evaluate` exports them all
         read = {n.id for e in overrides.values() for n in ast.walk(e.tree) if isinstance(n, ast.Name)}
         self._kernel = compile_table(rules, compiled.scope, seed, features=compiled.features,
@@ -145,7 +145,7 @@ class Engine:
         """One column per override: whether it holds for the selected action codes."""
         X = {"action_code": selected}
         if self._action_names:
-            X["action"] = np.array(ACTIONS, dtype=object)[selected]
+            X["action"] = np.array(self.actions.names, dtype=object)[selected]
         return self._override_kernel(O, I, M, self.parameters, F, X)[1]
 
     def decide_batch(self, observations: Sequence) -> list[Decision]:
@@ -155,7 +155,7 @@ class Engine:
 
     def decide_columns(self, O, I, M) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Decide from columns (see codegen.batch_inputs), as codes: the final action (index
-        into ACTIONS), the deciding rule (index into rule_ids) and the override (index into
+        into the spec's actions), the deciding rule (index into rule_ids) and the override (index into
         the overrides, -1 for none). `decode` turns them into Decisions."""
         F, hits = self._kernel(O, I, M, self.parameters, {}, {})
         n = M.shape[1]
@@ -183,7 +183,7 @@ class Engine:
 
         def make(key):
             a, f, o = key
-            made[key] = Decision(ACTIONS[a], self.rule_ids[f], self.rule_actions[f], over_ids[o] if o >= 0 else None)
+            made[key] = Decision(self.actions.names[a], self.rule_ids[f], self.rule_actions[f], over_ids[o] if o >= 0 else None)
             return made[key]
 
         return [made.get(key) or make(key) for key in zip(*(c.tolist() for c in codes))]

@@ -47,10 +47,10 @@ NULLABLE = {f for f, info in Intruder.model_fields.items() if not info.is_requir
 BASE_OWNSHIP = dict(id="A01", type="generic", config="X", lat=33.15, lon=-96.82, alt_m=121.92, heading_deg=0.0,
                     speed_mps=20.0, min_speed_mps=0.0, max_speed_mps=40.0, accel_mps2=1.5,
                     desired_speed_mps=25.0, route_id="R1", next_wpt_id="WP1", next_wpt_type="Intersection",
-                    dist_to_next_wpt_m=2000.0, sensing_range_m=1000.0, last_action="hold", had_nmac=False)
+                    dist_to_next_wpt_m=2000.0, sensing_range_m=1000.0, last_action=None, had_nmac=False)
 BASE_INTRUDER = dict(id="B01", type="generic", config="Y", lat=33.151, lon=-96.82, alt_m=121.92, heading_deg=0.0,
                      speed_mps=15.0, route_id="R1", next_wpt_id="WP1", next_wpt_type="Intersection",
-                     dist_to_next_wpt_m=1500.0, last_action="hold", distance_m=500.0,
+                     dist_to_next_wpt_m=1500.0, last_action=None, distance_m=500.0,
                      time_to_collision_s=60.0, same_route=True, ahead=True)
 FRESH = 1 << 20  # codes of strings no condition names start here (see Domain.free_strings)
 SECOND_INTRUDER = {"id": "C01", "distance_m": 800.0}  # the second slot's default, behind the first

@@ -1,9 +1,12 @@
 """One closed-loop episode in BlueSky: spawn, step, observe, decide, apply, log.
 
 At every decision step (every `decision_interval_s`) each active drone is observed and its
-policy's action becomes a speed target: accelerate -> v + a*T, decelerate -> v - a*T
-(clipped to the configuration's speed range), hold -> v, where a is the configuration's
-acceleration and T the decision interval. BlueSky's autopilot flies the target and its
+policy's action (one of the rule spec's declared actions, toolkit.spec.actions) becomes a
+speed target v + (speed_steps * a * T + speed_change_mps), clipped to the configuration's
+speed range (an action that changes nothing keeps v as it is), where a is the
+configuration's acceleration and T the decision interval; an action with an
+`altitude_change_m` also sets an altitude target (BlueSky's ALT: the current altitude plus
+the change, not below 0). BlueSky's autopilot flies the target and its
 performance model ramps the speed at exactly a (toolkit.sim.perf), so a target is reached
 at the next decision. NMACs are checked every step; a drone that passes its last waypoint
 is deleted (it leaves the airspace); under `on_nmac: remove` (sim settings) both drones of
@@ -30,10 +33,10 @@ from toolkit.sim.nmac import NmacEvent, NmacMonitor
 from toolkit.sim.observe import FleetState, ObservationBuilder
 from toolkit.sim.policies import policy_for
 from toolkit.sim.policy import Policy
-from toolkit.spec.observation import ACTIONS, Observation
+from toolkit.spec.actions import ActionSet, check_vocabulary, default_action_set, speed_delta
+from toolkit.spec.observation import Observation
 from toolkit.spec.scenario import Scenario
 
-STEP = {"accelerate": 1.0, "hold": 0.0, "decelerate": -1.0}
 Progress = Callable[[float, int, int], None]  # (sim time s, active drones, drones that left)
 
 
@@ -63,6 +66,7 @@ class EpisodeResult:
     actions: list[str] = field(default_factory=list)          # parallel to observations
     trajectories: dict[str, list[tuple[float, float, float, float, float]]] = field(default_factory=dict)
     speed_commands: list[tuple[float, str, float, float]] = field(default_factory=list)  # t, id, TAS, alt
+    altitude_commands: list[tuple[float, str, float]] = field(default_factory=list)      # t, id, target alt (m)
     decisions: dict[str, list[Decision]] = field(default_factory=dict)   # per agent, in time order
     sim_time_s: float = 0.0
     ended_by: str = ""               # "all exited" | "time cap"
@@ -104,8 +108,13 @@ class EpisodeResult:
 class _Fleet:
     """Per-agent tables, and which agents fly now, in BlueSky's aircraft order."""
 
-    def __init__(self, plans: list[AgentPlan], scenario: Scenario, builder: ObservationBuilder):
-        self.plans = plans
+    def __init__(self, plans: list[AgentPlan], scenario: Scenario, builder: ObservationBuilder,
+                 actions: ActionSet):
+        self.plans, self.actions = plans, actions
+        # per action code: its speed steps, fixed speed change and altitude change
+        self.steps = np.array([a.speed_steps for a in actions])
+        self.speed_change = np.array([a.speed_change_mps for a in actions])
+        self.climb = np.array([a.altitude_change_m for a in actions])
         self.index = {p.id: k for k, p in enumerate(plans)}
         self.route = np.array([builder.route_ids.index(p.route_id) for p in plans])
         self.chain = [[builder.wp_ids.index(w) for w in p.waypoints] for p in plans]
@@ -114,7 +123,7 @@ class _Fleet:
         self.vmin = np.array([c.min_speed_mps for c in cfg])
         self.vmax = np.array([c.max_speed_mps for c in cfg])
         self.accel = np.array([c.accel_mps2 for c in cfg])
-        self.last_action = ["hold"] * len(plans)
+        self.last_action = [actions.neutral] * len(plans)  # before the first decision
         self.had_nmac = np.zeros(len(plans), bool)
         self.locator = Locator(scenario.airspace)
         self.active: list[int] = []   # plan indices, BlueSky order
@@ -143,7 +152,9 @@ def run_episode(scenario: Scenario, seed: int,
     `policy`: one Policy for every agent, a mapping agent id -> Policy, or a callable
     agent id -> Policy (agent ids come from `draw_agents(scenario, seed)`). None flies
     open loop (no observations, no decisions: drones keep their spawn speed), the
-    benchmark's BlueSky-only baseline.
+    benchmark's BlueSky-only baseline. The actions mean what the policies' rule spec
+    declares (a policy's `actions`; every policy that declares one must declare the same);
+    a policy that declares none acts in the documented default vocabulary.
     """
     session.reset(scenario.sim.dt_s)
     import bluesky as bs
@@ -156,13 +167,14 @@ def run_episode(scenario: Scenario, seed: int,
         if interval is not None and abs(interval - sim.decision_interval_s) > 1e-9:
             raise ValueError(f"policy {pol.name!r} decides every {interval:g} s but the scenario's "
                              f"decision_interval_s is {sim.decision_interval_s:g} s")
+    actions = _vocabulary(policies.values())
     policy_name = {p.id: (policies[p.id].name if policies else "open-loop") for p in plans}
     result = EpisodeResult(scenario.name, scenario.digest, seed, plans,
                            {p.id: AgentOutcome(p.id, p.route_id, p.config, policy_name[p.id], p.spawn_time_s)
                             for p in plans})
     builder = ObservationBuilder(scenario)
     monitor = NmacMonitor(sim.nmac_horizontal_m.value, sim.nmac_vertical_m.value)
-    fleet = _Fleet(plans, scenario, builder)
+    fleet = _Fleet(plans, scenario, builder, actions)
     timing = dict.fromkeys(("bluesky_s", "observe_s", "policy_s", "nmac_s"), 0.0)
     wall0 = time.perf_counter()
     next_plan, step, left = 0, 0, 0
@@ -200,6 +212,13 @@ def run_episode(scenario: Scenario, seed: int,
     return result
 
 
+def _vocabulary(policies) -> ActionSet:
+    declared = [a for a in {id(p): getattr(p, "actions", None) for p in policies}.values() if a is not None]
+    for other in declared[1:]:
+        check_vocabulary(declared[0], other, "two policies of one episode")
+    return declared[0] if declared else default_action_set()
+
+
 def _spawn(bs, fleet: _Fleet, k: int, scenario: Scenario, result: EpisodeResult, now: float) -> None:
     plan = fleet.plans[k]
     for line in spawn_commands(plan, scenario):
@@ -232,15 +251,22 @@ def _decide(bs, fleet: _Fleet, policies: dict[str, Policy], builder: Observation
         if len(got) != len(rows):
             raise ValueError(f"policy {pol.name!r} returned {len(got)} actions for {len(rows)} observations")
         for i, a in zip(rows, got):
-            if a not in STEP:
-                raise ValueError(f"policy {pol.name!r} returned {a!r}, not one of {ACTIONS}")
+            if a not in fleet.actions:
+                raise ValueError(f"policy {pol.name!r} returned {a!r}, not one of {list(fleet.actions.names)} "
+                                 f"({fleet.actions.file})")
             actions[i] = a
     t2 = time.perf_counter()
     act = np.array(fleet.active, dtype=int)
-    delta = np.array([STEP[a] for a in actions]) * fleet.accel[act] * interval
+    code = np.array([fleet.actions.index(a) for a in actions], dtype=int)
+    delta = speed_delta(fleet.steps[code], fleet.speed_change[code], fleet.accel[act], interval)
     target = np.where(delta == 0, state.tas, np.clip(state.tas + delta, fleet.vmin[act], fleet.vmax[act]))
     from bluesky.tools import aero
     bs.traf.ap.selspdcmd(np.arange(len(act)), aero.vtas2cas(target, state.alt))
+    climbing = np.flatnonzero(fleet.climb[code])
+    if len(climbing):  # ALT: only these drones leave their route's altitude (it switches VNAV off)
+        alt = np.maximum(state.alt[climbing] + fleet.climb[code[climbing]], 0.0)
+        bs.traf.ap.selaltcmd(climbing, alt)
+        result.altitude_commands.extend((now, state.ids[i], a) for i, a in zip(climbing.tolist(), alt.tolist()))
     for i, k in enumerate(fleet.active):
         fleet.last_action[k] = actions[i]
     reasons: list = [None] * len(observations)

@@ -1,8 +1,9 @@
 """Policies for the loop: the rule engine, a constant-speed baseline, and per-agent mixes.
 
-A policy may declare `decision_interval_s` (the rule engine does: its speed-limit
-override assumes one action changes the speed by accel * interval); the loop refuses a
-policy whose interval differs from the scenario's.
+A policy may declare `decision_interval_s` (the rule engine does: what an action does to
+the speed is counted in accel * interval steps); the loop refuses a policy whose interval
+differs from the scenario's. A policy may declare `actions` (the rule spec's ActionSet):
+what its action names mean in the simulator.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from toolkit.sim.policy import Policy
+from toolkit.spec.actions import ActionSet, default_action_set
 from toolkit.spec.observation import Observation
 
 
@@ -26,6 +28,7 @@ class RulePolicy:
         self.engine, self.name = engine, name
         self.decision_interval_s = float(engine.parameters["decision_interval_s"])
         self.last_reasons: list[tuple[str, str | None]] = []
+        self.actions = engine.compiled.actions
 
     def act(self, observations: Sequence[Observation]) -> list[str]:
         decisions = self.engine.decide_batch(list(observations))
@@ -43,13 +46,18 @@ def rule_policy(spec_path: str | os.PathLike, decision_interval_s: float,
 
 
 class ConstantSpeedPolicy:
-    """Always hold: every drone keeps its spawn speed. The no-deconfliction baseline."""
+    """Always the vocabulary's action that changes nothing: every drone keeps its spawn
+    speed. The no-deconfliction baseline."""
 
-    def __init__(self, name: str = "constant-speed"):
-        self.name = name
+    def __init__(self, actions: ActionSet | None = None, name: str = "constant-speed"):
+        self.actions, self.name = actions or default_action_set(), name
+        self.idle = self.actions.neutral
+        if self.idle is None:
+            raise ValueError(f"a constant-speed policy needs an action that changes nothing; "
+                             f"{self.actions.file} declares none ({', '.join(self.actions.names)})")
 
     def act(self, observations: Sequence[Observation]) -> list[str]:
-        return ["hold"] * len(observations)
+        return [self.idle] * len(observations)
 
 
 def assign_policies(agent_ids: Iterable[str], chosen: Policy, count: int, rest: Policy,

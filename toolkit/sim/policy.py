@@ -16,5 +16,5 @@ class Policy(Protocol):
     name: str
 
     def act(self, observations: Sequence[Observation]) -> list[str]:
-        """One action ('accelerate' | 'hold' | 'decelerate') per observation, in order."""
+        """One action (a name of the policy's rule spec `actions`) per observation, in order."""
         ...

@@ -2,7 +2,7 @@
 
 It holds the episode's own stack commands with their sim times: the waypoints (DEFWPT),
 every spawn (CRE + ADDWPT, the lines the loop itself ran), every applied speed target
-(SPD, only when it changes) and every exit (DEL). Stock BlueSky does not know the
+(SPD, only when it changes), every altitude target (ALT) and every exit (DEL). Stock BlueSky does not know the
 toolkit's per-configuration performance limits, so a replay flies AMZN's stock
 envelope: targets above 44 m/s are capped there and speed ramps at 3.5 m/s^2 instead of
 the configuration's acceleration; routes, spawn times and speed targets are the episode's.
@@ -13,7 +13,7 @@ from __future__ import annotations
 from toolkit.sim.commands import spawn_commands, speed_command, waypoint_commands
 from toolkit.sim.episode import EpisodeResult
 from toolkit.sim.session import setup_commands
-from toolkit.spec.scenario import Scenario
+from toolkit.spec.scenario import FT, Scenario
 
 
 def _stamp(t: float) -> str:
@@ -35,6 +35,8 @@ def scn_lines(result: EpisodeResult, scenario: Scenario) -> list[str]:
         if last.get(agent) != line:
             timed.append((t, len(timed), line))
             last[agent] = line
+    for t, agent, alt in result.altitude_commands:
+        timed.append((t, len(timed), f"ALT {agent} {alt / FT:.1f}"))
     for out in result.outcomes.values():
         if out.completed or out.removed:
             timed.append((out.exit_time_s, len(timed), f"DEL {out.id}"))

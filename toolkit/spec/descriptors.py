@@ -27,6 +27,7 @@ from toolkit.spec.source import Source, read_yaml, set_overrides, validate
 Label = Annotated[str, Field(min_length=1)]
 EDGE = re.compile(r"(?:(?P<k>[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*\*\s*)?(?P<name>[A-Za-z_]\w*)")
 NAME = re.compile(r"[A-Za-z_]\w*")
+NEXT_SPEED = re.compile(r"next_speed\(\s*['\"]([^'\"]*)['\"]\s*\)")  # in a quantity: an action's target speed
 
 
 class DescriptorError(ValueError):
@@ -219,19 +220,32 @@ def split_overrides(source: Source, overrides: dict[str, Any]) -> tuple[dict[str
     return mine, {k: v for k, v in overrides.items() if k not in mine}
 
 
+def _check_actions(source: Source, name: str, spec: DescriptorSpec, actions) -> None:
+    """A quantity's `next_speed('<action>')` must name an action of the rule spec."""
+    for action in NEXT_SPEED.findall(spec.quantity):
+        if action not in actions:
+            raise source.error(("descriptors", name, "quantity"),
+                               f"next_speed({action!r}): {actions.file} declares no such action "
+                               f"({', '.join(actions.names)})")
+
+
 def compile_descriptors(source: Source, parameters: dict[str, float],
-                        overrides: dict[str, Any] | None = None) -> DescriptorSet:
-    """Override, validate and resolve against the rule parameters; the hash is of the overridden data."""
+                        overrides: dict[str, Any] | None = None, actions=None) -> DescriptorSet:
+    """Override, validate and resolve against the rule parameters (and, given them, check the
+    actions quantities name against the rule spec's); the hash is of the overridden data."""
     set_overrides(source, overrides, DescriptorFile)
     spec = validate(DescriptorFile, source)
     compiled = {name: _compile(source, name, d, parameters) for name, d in spec.descriptors.items()}
+    for name, d in spec.descriptors.items():
+        if actions is not None:
+            _check_actions(source, name, d, actions)
     digest = sha256_text(json.dumps(source.data, sort_keys=True, separators=(",", ":"), default=str))
     return DescriptorSet(compiled, source.file, digest)
 
 
 def load_descriptors(path: str | os.PathLike, parameters: dict[str, float],
-                     overrides: dict[str, Any] | None = None) -> DescriptorSet:
-    return compile_descriptors(read_yaml(path), parameters, overrides)
+                     overrides: dict[str, Any] | None = None, actions=None) -> DescriptorSet:
+    return compile_descriptors(read_yaml(path), parameters, overrides, actions)
 
 
 __all__ = ["Descriptor", "DescriptorError", "DescriptorSet", "compile_descriptors", "load_descriptors",

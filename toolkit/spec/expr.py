@@ -8,6 +8,7 @@ the offending text. toolkit.rules.codegen compiles the checked tree.
 from __future__ import annotations
 
 import ast
+import copy
 import difflib
 import math
 import re
@@ -32,7 +33,7 @@ def _field_types(model) -> dict[str, str]:
         ann = info.annotation
         if ann is bool:
             out[name] = BOOL
-        elif get_origin(ann) is Literal or ann is str:
+        elif get_origin(ann) is Literal or ann is str or str in get_args(ann):   # Optional[str]: last_action
             out[name] = STR
         else:  # float, int, Optional[float]
             assert any(t in (float, int) for t in (ann, *get_args(ann))), (name, ann)
@@ -51,6 +52,8 @@ BUILTINS = {
     "min": "min(a, b, ...)", "max": "max(a, b, ...)", "abs": "abs(x)",
     "known": "known(x): x is not missing (an absent intruder, a null time to collision)",
     "coin": "coin(id_a, id_b): a seeded fair coin on the unordered pair; coin(a, b) == not coin(b, a)",
+    "next_speed": "next_speed('<action>') or, in overrides, next_speed(action): the target speed the action "
+                  "asks for (before the simulator clips it to the speed range)",
 }
 CMP = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
 ARITH = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
@@ -68,12 +71,16 @@ class ExprError(ValueError):
 @dataclass
 class Scope:
     """What a condition may name: parameters (numbers), features (typed), and `action` in
-    overrides; `domains`: the values a string name may take (`action`: the spec's actions)."""
+    overrides; `domains`: the values a string name or field may take (`action` and
+    `last_action`: the spec's actions); `actions`: the spec's actions in order, each with the
+    condition-language text of the speed it leads to (what `next_speed(...)` expands to;
+    toolkit.spec.actions)."""
 
     parameters: dict[str, float]
     features: dict[str, str] = field(default_factory=dict)
     extra: dict[str, str] = field(default_factory=dict)
     domains: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    actions: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -97,6 +104,7 @@ def parse(text: str, scope: Scope, want: str | None = None) -> Expr:
     except (RecursionError, MemoryError, ValueError) as exc:  # the parser's own limits
         raise ExprError(f"expression too deeply nested or too large ({type(exc).__name__})", text[:200]) from None
     _check_size(tree, text)
+    tree = _NextSpeed(scope, text).expand(tree)
     checker = _Checker(scope, text)
     typ = checker.type_of(tree, {})
     if want and typ != want:
@@ -132,6 +140,83 @@ def _check_size(tree: ast.AST, text: str) -> None:
 
 def segment(text: str, node: ast.AST) -> str:
     return ast.get_source_segment(text, node) or ast.unparse(node)
+
+
+class _NextSpeed(ast.NodeTransformer):
+    """Expands `next_speed(...)` before checking, so every backend sees plain conditions.
+
+    `next_speed('<name>')` becomes that action's speed expression. `next_speed(action)` (the
+    selected action, in overrides) is lifted to the comparison it sits in: `C[next_speed(action)]`
+    becomes `(action == 'a1' and C[speed of a1]) or (action == 'a2' and ...)`, one clause per
+    declared action, so the atoms are the same `action == ...` tests and action-free
+    comparisons a hand-written override would have."""
+
+    def __init__(self, scope: Scope, text: str):
+        self.scope, self.text = scope, text
+
+    def expand(self, tree: ast.expr) -> ast.expr:
+        tree = self.visit(tree)
+        for node in ast.walk(tree):
+            if self._call(node) is not None:
+                raise ExprError("next_speed(action) must sit inside a comparison", segment(self.text, node))
+        return tree
+
+    def _call(self, node: ast.AST) -> ast.expr | None:
+        """The argument of a next_speed call, checked; None if `node` is not one."""
+        if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "next_speed"):
+            return None
+        if len(node.args) != 1 or node.keywords:
+            raise ExprError("write next_speed('<action>') or next_speed(action)", segment(self.text, node))
+        arg = node.args[0]
+        if isinstance(arg, ast.Constant) and isinstance(arg.value, str):
+            if arg.value not in self.scope.actions:
+                raise ExprError(f"unknown action (the spec declares {', '.join(self.scope.actions)})",
+                                segment(self.text, node))
+            return arg
+        if isinstance(arg, ast.Name) and arg.id == "action" and "action" in self.scope.extra:
+            return arg
+        raise ExprError("next_speed takes an action name in quotes, or `action` in an override",
+                        segment(self.text, node))
+
+    def _speed(self, name: str, call: ast.Call) -> ast.expr:
+        """The action's speed expression, without source positions (they would point into the
+        wrong text; errors inside it show it unparsed)."""
+        tree = ast.parse(self.scope.actions[name], mode="eval").body
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Name) and node.id not in ("ownship", *self.scope.parameters):
+                raise ExprError(f"next_speed({name!r}) needs the rule parameter {node.id!r}", segment(self.text, call))
+            for attr in ("lineno", "col_offset", "end_lineno", "end_col_offset"):
+                if hasattr(node, attr):
+                    delattr(node, attr)
+        return tree
+
+    def visit_Call(self, node: ast.Call):
+        arg = self._call(node)
+        if isinstance(arg, ast.Constant):
+            return self._speed(arg.value, node)
+        return self.generic_visit(node)
+
+    def visit_Compare(self, node: ast.Compare):
+        node = self.generic_visit(node)
+        if not any(isinstance(self._call(n), ast.Name) for n in ast.walk(node)):
+            return node
+        clauses = []
+        for name in self.scope.actions:
+            test = ast.Compare(left=ast.Name(id="action", ctx=ast.Load()), ops=[ast.Eq()],
+                               comparators=[ast.Constant(name)])
+            clauses.append(ast.BoolOp(op=ast.And(), values=[test, _Substitute(self, name).visit(copy.deepcopy(node))]))
+        lifted = clauses[0] if len(clauses) == 1 else ast.BoolOp(op=ast.Or(), values=clauses)
+        return ast.copy_location(lifted, node)
+
+
+class _Substitute(ast.NodeTransformer):
+    def __init__(self, owner: _NextSpeed, name: str):
+        self.owner, self.name = owner, name
+
+    def visit_Call(self, node: ast.Call):
+        if self.owner._call(node) is not None:
+            return self.owner._speed(self.name, node)
+        return self.generic_visit(node)
 
 
 class _Checker:
@@ -251,6 +336,8 @@ class _Checker:
         """(what it is, allowed values) of a string with a finite declared domain."""
         if isinstance(node, ast.Attribute) and node.attr in STRING_DOMAINS:
             return segment(self.text, node), STRING_DOMAINS[node.attr]
+        if isinstance(node, ast.Attribute) and node.attr in self.scope.domains:   # last_action
+            return segment(self.text, node), self.scope.domains[node.attr]
         if isinstance(node, ast.Name) and node.id in self.scope.domains:
             return node.id, self.scope.domains[node.id]
         return None

@@ -2,6 +2,9 @@
 
 Modelled on Appendix B of the paper. The simulation produces it, the rule engine
 decides on it, the prompt templates describe it, and datasets store it verbatim.
+`last_action` is one of the rule spec's actions (checked against the spec that reads the
+observation: CompiledSpec.check_observation), or null before a drone's first decision when
+the spec has no action that changes nothing.
 """
 
 from __future__ import annotations
@@ -11,8 +14,6 @@ from typing import Literal, Optional, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Action = Literal["accelerate", "hold", "decelerate"]
-ACTIONS: tuple[str, ...] = ("accelerate", "hold", "decelerate")
 ConfigId = Literal["X", "Y"]  # Table 1's kinematic configurations (experiments/scenarios/agents.yaml)
 WaypointType = Literal["Route", "Merge", "Intersection"]  # the airspace's waypoint roles
 
@@ -36,7 +37,8 @@ class Aircraft(_Strict):
     next_wpt_id: str
     next_wpt_type: WaypointType = Field(description="waypoint role: Route, Merge or Intersection")
     dist_to_next_wpt_m: float = Field(ge=0)
-    last_action: Action = "hold"
+    last_action: Optional[str] = Field(None, pattern=r"^[a-z][a-z0-9_]*$",
+                                       description="the action of the previous decision (a rule spec action)")
 
 
 class Ownship(Aircraft):
@@ -72,10 +74,17 @@ def _domains(model) -> dict[str, tuple[str, ...]]:
 
 # The string fields with a finite declared domain (field -> allowed values), the same for the
 # ownship and an intruder: what a rule condition may compare them with (checked at load), and
-# the domain the static analysis ranges over. Other string fields (ids, type names) are free.
+# the domain the static analysis ranges over. Other string fields (ids, type names) are free;
+# `last_action`'s domain is the rule spec's actions (its Scope.domains).
 STRING_DOMAINS: dict[str, tuple[str, ...]] = _domains(Ownship)
-assert STRING_DOMAINS == _domains(Intruder) and set(STRING_DOMAINS) == {"config", "next_wpt_type", "last_action"}
+assert STRING_DOMAINS == _domains(Intruder) and set(STRING_DOMAINS) == {"config", "next_wpt_type"}
 
 
-def json_schema() -> str:
-    return json.dumps(Observation.model_json_schema(), indent=2)
+def json_schema(actions: tuple[str, ...] | None = None) -> str:
+    """The observation JSON Schema; with a spec's actions, `last_action` is one of them."""
+    schema = Observation.model_json_schema()
+    if actions:
+        for model in ("Ownship", "Intruder"):
+            schema["$defs"][model]["properties"]["last_action"]["anyOf"] = [
+                {"enum": list(actions), "type": "string"}, {"type": "null"}]
+    return json.dumps(schema, indent=2)

@@ -171,15 +171,19 @@ class CompiledRewardSpec:
             rulespec = load_rulespec(self.rulespec_path)
         except SpecError as exc:
             raise source.error(("rulespec",), f"the rule spec does not load: {exc}") from None
-        self.actions = list(rulespec.spec.actions)
+        self.actions = list(rulespec.actions.names)
+        declared = f"{rulespec.file} declares {', '.join(self.actions)}"
         vocab = spec.parser.vocabulary or self.actions
         for i, v in enumerate(vocab):
             if v.lower() not in self.actions:
-                raise source.error(("parser", "vocabulary", i),
-                                   f"{v!r} is not an action of the rule spec {self.actions}")
+                raise source.error(("parser", "vocabulary", i), f"{v!r} is not an action of the rule spec ({declared})")
+        unread = [a for a in self.actions if a not in {v.lower() for v in vocab}]
+        if unread:
+            raise source.error(("parser", "vocabulary"), f"the parser cannot read {', '.join(unread)}, "
+                                                         f"actions of the rule spec ({declared})")
         for k, v in spec.parser.aliases.items():
             if v.lower() not in self.actions:
-                raise source.error(("parser", "aliases", k), f"alias target {v!r} is not an action {self.actions}")
+                raise source.error(("parser", "aliases", k), f"alias target {v!r} is not an action ({declared})")
         if "{actions}" not in spec.parser.pattern:
             raise source.error(("parser", "pattern"), "the pattern must contain '{actions}'")
         try:

@@ -15,8 +15,9 @@ from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from toolkit.spec.actions import ActionSet, compile_actions
 from toolkit.spec.expr import BOOL, MAX_LITERAL, MAX_NODES, NUM, ExprError, Expr, Scope, parse
-from toolkit.spec.observation import ACTIONS, Observation
+from toolkit.spec.observation import Observation
 from toolkit.spec.source import Source, SpecError, read_yaml, set_overrides, validate
 
 PARAMETER_BOUND = 1e9  # |value| of a rule parameter: beyond any distance, speed or time the rules compare
@@ -92,7 +93,9 @@ class RuleSpec(_Strict):
 
     name: str
     description: str = ""
-    actions: list[str] = Field(default_factory=lambda: list(ACTIONS))
+    actions: Any = Field(
+        None, description="names with their default meanings, or name -> {description, effect}; "
+                          "checked by toolkit.spec.actions")
     hit_policy: Literal["FIRST", "UNIQUE"] = "FIRST"
     parameters: dict[str, Parameter] = Field(default_factory=dict)
     features: dict[str, Feature | str] = Field(default_factory=dict)
@@ -112,7 +115,10 @@ class CompiledSpec:
     def __init__(self, spec: RuleSpec, source: Source):
         self.spec, self.source, self.file = spec, source, source.file
         self.parameters = {k: p.value for k, p in spec.parameters.items()}
-        self.scope = Scope(self.parameters)
+        self.actions: ActionSet = compile_actions(source)
+        names = self.actions.names
+        # a string compared with a last_action or the selected action must be a declared action
+        self.scope = Scope(self.parameters, domains={"last_action": names}, actions=self.actions.speed_exprs())
         self._sizes: dict[str, int] = {}  # feature -> its inlined size
         self.features: dict[str, Expr] = {}
         for name, feat in spec.features.items():
@@ -128,7 +134,7 @@ class CompiledSpec:
             self._sizes[name] = self._inlined_size(e, loc)
         self.rules = self._rules("rules", spec.rules)
         self.override_scope = Scope(self.parameters, dict(self.scope.features), {"action": "string"},
-                                    {"action": tuple(spec.actions)})
+                                    {"action": names, "last_action": names}, self.scope.actions)
         self.overrides = self._rules("overrides", spec.overrides, self.override_scope)
         ids = [r.id for r in spec.rules + spec.overrides]
         for i, r in enumerate(spec.rules + spec.overrides):
@@ -146,9 +152,9 @@ class CompiledSpec:
     def _rules(self, section: str, rules: list[Rule], scope: Scope | None = None) -> list[tuple[Rule, Expr]]:
         out = []
         for i, r in enumerate(rules):
-            if r.then not in self.spec.actions:
+            if r.then not in self.actions:
                 raise self.source.error((section, i, "then"),
-                                        f"action {r.then!r} is not in the action set {self.spec.actions}")
+                                        f"action {r.then!r} is not in the action set {list(self.actions.names)}")
             e = self._parse(r.when, (section, i, "when"), BOOL, scope)
             self._inlined_size(e, (section, i, "when"))
             out.append((r, e))
@@ -169,7 +175,7 @@ class CompiledSpec:
         own = {**defaults.get("ownship", {}), **given.ownship}
         intr = [{**defaults.get("intruder", {}), **x} for x in given.intruders]
         loc = ("examples", "cases", i)
-        if ex.expect not in self.spec.actions:
+        if ex.expect not in self.actions:
             raise self.source.error(loc + ("expect",), f"action {ex.expect!r} is not in the action set")
         if ex.rule is not None and ex.rule not in {r.id for r in self.spec.rules + self.spec.overrides}:
             raise self.source.error(loc + ("rule",), f"no rule with id {ex.rule!r}")
@@ -179,7 +185,19 @@ class CompiledSpec:
             err = exc.errors()[0]  # type: ignore[attr-defined]
             field = ".".join(str(x) for x in err["loc"])
             raise self.source.error(loc + ("given",), f"{field}: {err['msg']}") from None
+        try:
+            self.check_observation(obs)
+        except ValueError as exc:
+            raise self.source.error(loc + ("given",), str(exc)) from None
         return ex, obs
+
+    def check_observation(self, observation: Observation) -> None:
+        """An observation's `last_action`s must be actions of this spec (or null)."""
+        for who, a in [("ownship", observation.ownship), *((f"intruders[{k}]", i) for k, i in
+                                                          enumerate(observation.intruders))]:
+            if a.last_action is not None and a.last_action not in self.actions:
+                raise ValueError(f"{who}.last_action: {a.last_action!r} is not an action of {self.file} "
+                                 f"({', '.join(self.actions.names)})")
 
 
 def load_rulespec(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> CompiledSpec:
@@ -187,9 +205,6 @@ def load_rulespec(path: str | os.PathLike, overrides: dict[str, Any] | None = No
     source = read_yaml(path)
     set_overrides(source, overrides, RuleSpec)
     spec = validate(RuleSpec, source)
-    if not set(spec.actions) <= set(ACTIONS) and spec.actions:
-        unknown = sorted(set(spec.actions) - set(ACTIONS))
-        raise source.error(("actions",), f"unknown actions {unknown}; the simulator knows {list(ACTIONS)}")
     return CompiledSpec(spec, source)
 
 

@@ -19,7 +19,7 @@ runner = CliRunner()
 def test_classification_hand_worked():
     labels = ["hold", "hold", "hold", "accelerate", "decelerate", "decelerate"]
     pred = ["hold", "accelerate", None, "accelerate", "decelerate", "hold"]
-    m = classification(pred, labels)
+    m = classification(pred, labels, ("accelerate", "hold", "decelerate"))
     assert m["accuracy"] == pytest.approx(3 / 6)
     assert m["invalid"] == 1 and m["invalid_rate"] == pytest.approx(1 / 6)
     assert m["confusion"]["hold"] == {"accelerate": 1, "hold": 1, "decelerate": 0, "invalid": 1}
@@ -38,7 +38,7 @@ def test_classification_hand_worked():
 
 
 def test_unparseable_is_never_correct():
-    m = classification([None, None], ["hold", "hold"])
+    m = classification([None, None], ["hold", "hold"], ("accelerate", "hold", "decelerate"))
     assert m["accuracy"] == 0 and m["invalid_rate"] == 1
 
 

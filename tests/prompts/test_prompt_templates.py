@@ -122,7 +122,7 @@ def broken(tmp_path, name: str, old: str, new: str):
     ("user.j2", "{% endfor %}", "{% endfo %}", "template syntax error: Encountered unknown tag 'endfo'"),
     ("user.j2", "of type {{", "of type {{ ''.__class__ }} {{", "attribute '__class__' of 'str' object is unsafe"),
     ("user.j2", "of type {{", "of type {{ parameters.clear() }} {{", "has no attribute 'clear'"),
-    ("system.j2", "{{ action | capitalize }}:", "{{ acton | capitalize }}:", "'acton' is undefined"),
+    ("system.j2", "{{ action.name | capitalize }}:", "{{ acton.name | capitalize }}:", "'acton' is undefined"),
     ("response.j2", "{{ action | capitalize }}", "{{ action | capitalise }}", "No filter named 'capitalise'"),
 ])
 def test_template_errors_name_the_template_and_line(tmp_path, parameters, name, old, new, message):

@@ -303,7 +303,10 @@ def test_one_pri_per_rule_and_a_second_stage(shipped):
     assert rules["o0"]["all"][0]["m"]["$and"][0] == {"_stage": 2} and rules["o_none"]["pri"] == 2
     # the parameters are constants of the durable ruleset, so --set reaches durable itself
     assert '{"$lte": {"ownship_dist_to_next_wpt_m": 400.0}}' in _dump(rules["r0"])
-    assert durable.precomputed == ["coin(ownship.id, intruders[0].id)"]
+    # durable's JSON has no max/min: the speed limit's comparisons of next_speed(action), one per
+    # action and bound, are computed in Python like the coin
+    assert durable.precomputed[0] == "coin(ownship.id, intruders[0].id)"
+    assert len(durable.precomputed) == 7 and all("max(" in p or "min(" in p for p in durable.precomputed[1:])
 
 
 def test_parameters_overrides_reach_the_ruleset(request):

@@ -136,6 +136,7 @@ def assemble(plan: Plan, timing: dict[str, float]) -> dict[str, int]:
         "name": s.name, "spec": plan.loaded.resolved(), "seed": s.seed, "episodes": s.episodes,
         "episode_splits": {str(e): name for e, name in sorted(split.items())},
         "simulation": plan.simulation, "rule_parameters": plan.engine.parameters,
+        "actions": [dict(a) for a in plan.engine.compiled.actions.template_data()],
         "rule_overrides": plan.rule_parameters,
         "descriptor_overrides": s.descriptor_overrides, "files": files},
         s.output.parquet, f"toolkit build-dataset {plan.loaded.file}")

@@ -26,10 +26,24 @@ def _table(header: list[str], rows: list[list[Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _effect(action: dict[str, Any]) -> str:
+    """`speed +1 step`, `speed -2.5 m/s`, `altitude +30 m`, `none`."""
+    parts = []
+    if action["speed_steps"]:
+        parts.append(f"speed {action['speed_steps']:+g} step{'s' if abs(action['speed_steps']) != 1 else ''} "
+                     "(accel x decision interval)")
+    if action["speed_change_mps"]:
+        parts.append(f"speed {action['speed_change_mps']:+g} m/s")
+    if action["altitude_change_m"]:
+        parts.append(f"altitude {action['altitude_change_m']:+g} m")
+    return ", ".join(parts) or "none"
+
+
 def card_text(manifest: dict[str, Any], command: str) -> str:
     stats = manifest["statistics"]
     splits = [s for s in ("train", "validation", "test") if s in stats]
-    actions = sorted({a for s in splits for a in stats[s]["actions"]})
+    declared = manifest.get("actions") or []   # the rule spec's, in prompt order
+    actions = [a["name"] for a in declared] or sorted({a for s in splits for a in stats[s]["actions"]})
     rules = sorted({r for s in splits for r in stats[s]["rules"]})
     overrides = sorted({o for s in splits for o in stats[s]["overrides"]})
     det = manifest["determinability"]
@@ -42,6 +56,9 @@ def card_text(manifest: dict[str, Any], command: str) -> str:
         _table(["split", "episodes", "samples", *actions],
                [[s, stats[s]["episodes"], stats[s]["samples"], *[stats[s]["actions"].get(a, 0) for a in actions]]
                 for s in splits]),
+        *(["## Actions\n", "Declared by the rule spec, in the order the prompts list them.\n",
+            _table(["action", "description", "effect"], [[a["name"], a["description"], _effect(a)] for a in declared])]
+          if declared else []),
         "## Rule firings\n",
         _table(["rule", *splits], [[r, *[stats[s]["rules"].get(r, 0) for s in splits]] for r in rules]
                + [[f"override: {o}", *[stats[s]["overrides"].get(o, 0) for s in splits]] for o in overrides]),

@@ -52,7 +52,8 @@ def relabel(dataset: str | Path, out: str | Path | None = None, rules: str | Pat
     manifest = {**{k: old[k] for k in ("name", "seed", "episodes", "episode_splits", "simulation")},
                 "spec": {**spec, "rules": str(rules), "descriptors": str(descriptors or spec["descriptors"]),
                          "templates": str(templates or spec["templates"])},
-                "rule_parameters": engine.parameters, "rule_overrides": params, "descriptor_overrides": descriptor_overrides or {},
+                "rule_parameters": engine.parameters, "rule_overrides": params,
+                "actions": [dict(a) for a in engine.compiled.actions.template_data()], "descriptor_overrides": descriptor_overrides or {},
                 "relabelled_from": old["hashes"]["content"], "files": files}
     return publish(out, by_split, manifest, parquet, f"toolkit relabel {dataset}")
 

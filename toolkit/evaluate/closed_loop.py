@@ -165,13 +165,16 @@ class ClosedLoopResult:
 
 
 class _Counting:
-    """Wraps the LLM seats' policy: decisions and policy wall time (and unparseable answers)."""
+    """Wraps the LLM seats' policy: decisions, how many of each declared action, and policy wall
+    time (and unparseable answers)."""
 
     def __init__(self, inner):
         self.inner, self.name = inner, inner.name
-        if hasattr(inner, "decision_interval_s"):
-            self.decision_interval_s = inner.decision_interval_s
+        for attr in ("decision_interval_s", "actions"):
+            if hasattr(inner, attr):
+                setattr(self, attr, getattr(inner, attr))
         self.decisions, self.seconds = 0, 0.0
+        self.flown = dict.fromkeys(inner.actions.names, 0) if hasattr(inner, "actions") else {}
 
     @property
     def last_reasons(self):
@@ -183,6 +186,8 @@ class _Counting:
         out = self.inner.act(observations)
         self.seconds += time.perf_counter() - t0
         self.decisions += len(observations)
+        for a in out:
+            self.flown[a] = self.flown.get(a, 0) + 1
         return out
 
 
@@ -265,6 +270,7 @@ def run_task(task: Task) -> dict[str, Any]:
                   **episode_metrics(result, llm)}
         record["nmacs"] = nmac_records(result, llm)
         record["decisions"] = chosen.decisions
+        record["actions"] = chosen.flown   # the LLM seats' decisions per declared action
         record["policy_seconds"] = chosen.seconds
         record["invalid"] = inner.counters.invalid if hasattr(inner, "counters") else 0
         record["wall_s"] = time.perf_counter() - t0
@@ -395,13 +401,18 @@ def plan_models(models: list[ModelRef], decoder: str, dtype: str = "auto", batch
 
 
 def check_inputs(models: list[ModelRef], scenarios: dict[str, Path], overrides: dict[str, Any], episodes: int,
-                 llm_agents: int, seed: int, fallback_manifest: dict | None, decoder: str = "score") -> dict[str, Any]:
+                 llm_agents: int, seed: int, fallback_manifest: dict | None, decoder: str = "score",
+                 rest_rules: Path = DEFAULT_RULES) -> dict[str, Any]:
     """Everything that can be wrong, before the first episode: scenario files, agent counts,
-    prompt setups, parsers, decision intervals. Returns the loaded scenarios."""
+    prompt setups, parsers (each must read back every declared action's response), decision
+    intervals, and the vocabularies (every model's rule spec declares the actions the
+    rule-based agents' spec declares). Returns the loaded scenarios."""
     from toolkit.rewards import load_parser
     from toolkit.sim import draw_agents, load_scenario
+    from toolkit.spec.actions import check_vocabulary
+    from toolkit.spec.rules import load_rulespec
 
-    from toolkit.evaluate.policy import DECODERS
+    from toolkit.evaluate.policy import DECODERS, check_responses
 
     if decoder not in DECODERS:
         raise EvaluationError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}")
@@ -415,12 +426,16 @@ def check_inputs(models: list[ModelRef], scenarios: dict[str, Path], overrides: 
             if llm_agents != ALL_AGENTS and n < llm_agents:
                 raise EvaluationError(f"scenario {name} episode {e} has {n} agents, fewer than the "
                                       f"{llm_agents} LLM agents asked for (--llm-agents)")
+    rest_actions = load_rulespec(rest_rules).actions
     for m in models:
         if m.kind != "llm":
+            if m.rules is not None:
+                check_vocabulary(rest_actions, load_rulespec(m.rules).actions, f"{m.label} among the rule-based agents")
             continue
         setup = prompt_setup(m.manifest or fallback_manifest, m.manifest_from or "the --dataset manifest")
-        setup.renderer()
-        load_parser(m.rewards)
+        renderer = setup.renderer()
+        check_responses(renderer, load_parser(m.rewards))
+        check_vocabulary(rest_actions, renderer.actions, f"{m.label} among the rule-based agents")
         want = setup.rule_parameters.get("decision_interval_s")
         for name, scen in loaded.items():
             if want is not None and abs(float(want) - scen.sim.decision_interval_s) > 1e-9:
@@ -436,7 +451,8 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
                          snapshots: bool = True, snapshot_at: float | None = None, threads: int | None = None, dtype: str = "auto",
                          batch_size: int = 64, retries: int = 1, progress: Callable[[dict], None] | None = None,
                          worker: Callable[[Task], dict] = run_task) -> ClosedLoopResult:
-    check_inputs(models, scenarios, overrides or {}, episodes, llm_agents, seed, fallback_manifest, decoder)
+    check_inputs(models, scenarios, overrides or {}, episodes, llm_agents, seed, fallback_manifest, decoder,
+                 rest_rules)
     llm_agents = parse_llm_agents(llm_agents)
     plans = plan_models(models, decoder, dtype, batch_size, fallback_manifest)
     out = Path(out) if out is not None else None

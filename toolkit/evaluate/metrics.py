@@ -13,24 +13,26 @@ import io
 import math
 from typing import Any, Iterable, Sequence
 
-from toolkit.spec.observation import ACTIONS
-
 INVALID = "invalid"
 
 
 # -- Table 2 -------------------------------------------------------------------------------
-def classification(predicted: Sequence[str | None], labels: Sequence[str]) -> dict[str, Any]:
-    """Accuracy, per-class and macro precision/recall/F1, confusion matrix, invalid rate.
+def classification(predicted: Sequence[str | None], labels: Sequence[str], actions: Sequence[str]) -> dict[str, Any]:
+    """Accuracy, per-class and macro precision/recall/F1, confusion matrix, invalid rate, over
+    `actions` (the rule spec's declared actions, in order; the metrics keep them as `actions`).
 
     An unparseable answer (None) is its own confusion column and never correct (the paper's
     criterion: a response is correct if it contains the target action)."""
     n = len(labels)
-    cols = list(ACTIONS) + [INVALID]
-    confusion = {y: {c: 0 for c in cols} for y in ACTIONS}
+    actions = list(actions)
+    cols = actions + [INVALID]
+    confusion = {y: {c: 0 for c in cols} for y in actions}
     for p, y in zip(predicted, labels):
-        confusion.setdefault(y, {c: 0 for c in cols})[p if p is not None else INVALID] += 1
+        if y not in confusion or (p is not None and p not in confusion):
+            raise ValueError(f"{p if y in confusion else y!r} is not one of the actions {actions}")
+        confusion[y][p if p is not None else INVALID] += 1
     per_class = {}
-    for a in ACTIONS:
+    for a in actions:
         tp = confusion[a][a]
         pred = sum(confusion[y][a] for y in confusion)
         true = sum(confusion[a].values())
@@ -38,10 +40,10 @@ def classification(predicted: Sequence[str | None], labels: Sequence[str]) -> di
         r = tp / true if true else 0.0
         per_class[a] = {"precision": p, "recall": r, "f1": 2 * p * r / (p + r) if p + r else 0.0,
                         "support": true, "predicted": pred}
-    present = [a for a in ACTIONS if per_class[a]["support"] or per_class[a]["predicted"]] or list(ACTIONS)
+    present = [a for a in actions if per_class[a]["support"] or per_class[a]["predicted"]] or actions
     macro = {m: sum(per_class[a][m] for a in present) / len(present) for m in ("precision", "recall", "f1")}
     correct = sum(p == y for p, y in zip(predicted, labels))
-    return {"samples": n, "accuracy": correct / n if n else 0.0, "macro": macro, "macro_over": present,
+    return {"samples": n, "actions": actions, "accuracy": correct / n if n else 0.0, "macro": macro, "macro_over": present,
             "per_class": per_class, "confusion": confusion,
             "invalid": sum(p is None for p in predicted), "invalid_rate": (sum(p is None for p in predicted) / n)
             if n else 0.0}
@@ -58,6 +60,14 @@ def _t2_values(row: dict) -> dict[str, float]:
             "invalid_rate": 100 * m["invalid_rate"], "latency_ms": 1000 * row["latency_per_sample_s"]}
 
 
+def _actions(rows: list[dict]) -> list[str]:
+    """The actions every row's metrics are over (one table compares models on one vocabulary)."""
+    got = {tuple(r["metrics"]["actions"]) for r in rows}
+    if len(got) > 1:
+        raise ValueError(f"the rows are over different actions: {sorted(got)}")
+    return list(got.pop()) if got else []
+
+
 def _best(values: list[float | None], better) -> set[int]:
     have = [v for v in values if v is not None and not math.isnan(v)]
     if len(have) < 2:
@@ -67,8 +77,10 @@ def _best(values: list[float | None], better) -> set[int]:
 
 
 def table2(rows: list[dict], caption: str) -> dict[str, str]:
-    """rows: {label, decoder, metrics (classification), latency_per_sample_s}. Percentages, macro averages."""
+    """rows: {label, decoder, metrics (classification, all over the same actions), latency_per_sample_s}.
+    Percentages, macro averages."""
     vals = [_t2_values(r) for r in rows]
+    actions = _actions(rows)
     bold = {key: _best([v[key] for v in vals], better) for key, _, better in T2_COLUMNS}
 
     def cell(i, key, fmt, md=True):
@@ -90,24 +102,24 @@ def table2(rows: list[dict], caption: str) -> dict[str, str]:
                         for a, c in m["per_class"].items())
         md.append(f"- **{r['label']}**: {pcs}; invalid {m['invalid']}/{m['samples']}")
         md.append("")
-        md.append("  | label \\ answer | " + " | ".join(list(ACTIONS) + [INVALID]) + " |")
-        md.append("  |---|" + "---:|" * (len(ACTIONS) + 1))
+        md.append("  | label \\ answer | " + " | ".join(actions + [INVALID]) + " |")
+        md.append("  |---|" + "---:|" * (len(actions) + 1))
         for y, row in m["confusion"].items():
-            md.append(f"  | {y} | " + " | ".join(str(row[c]) for c in list(ACTIONS) + [INVALID]) + " |")
+            md.append(f"  | {y} | " + " | ".join(str(row[c]) for c in actions + [INVALID]) + " |")
         md.append("")
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["model", "decoder", "samples", "accuracy", "macro_precision", "macro_recall", "macro_f1",
                 "invalid_rate", "latency_per_sample_s"]
-               + [f"{a}_{m}" for a in ACTIONS for m in ("precision", "recall", "f1", "support")]
-               + [f"confusion_{y}_{c}" for y in ACTIONS for c in list(ACTIONS) + [INVALID]])
+               + [f"{a}_{m}" for a in actions for m in ("precision", "recall", "f1", "support")]
+               + [f"confusion_{y}_{c}" for y in actions for c in actions + [INVALID]])
     for r in rows:
         m = r["metrics"]
         w.writerow([r["label"], r["decoder"], m["samples"], _f(m["accuracy"]), _f(m["macro"]["precision"]),
                     _f(m["macro"]["recall"]), _f(m["macro"]["f1"]), _f(m["invalid_rate"]), _f(r["latency_per_sample_s"])]
                    + [_f(m["per_class"][a][k]) if k != "support" else m["per_class"][a][k]
-                      for a in ACTIONS for k in ("precision", "recall", "f1", "support")]
-                   + [m["confusion"].get(y, {}).get(c, 0) for y in ACTIONS for c in list(ACTIONS) + [INVALID]])
+                      for a in actions for k in ("precision", "recall", "f1", "support")]
+                   + [m["confusion"].get(y, {}).get(c, 0) for y in actions for c in actions + [INVALID]])
     tex = ["\\begin{table}[t!]", "\\centering", f"\\caption{{{_tex(caption)}}}", "\\label{tab:evaluation-dataset}",
            "\\begin{tabular}{l" + "c" * len(T2_COLUMNS) + "}", "\\toprule",
            "\\textbf{Model} & " + " & ".join(f"\\textbf{{{_tex(h)}}}" for _, h, _ in T2_COLUMNS) + " \\\\", "\\midrule"]
@@ -126,19 +138,20 @@ def plot_confusions(rows: list[dict], path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    cols = list(ACTIONS) + [INVALID]
+    actions = _actions(rows)
+    cols = actions + [INVALID]
     fig, axes = plt.subplots(1, len(rows), figsize=(4.2 * len(rows), 3.8), squeeze=False)
     for ax, r in zip(axes[0], rows):
         m = r["metrics"]["confusion"]
-        mat = np.array([[m[y][c] for c in cols] for y in ACTIONS], dtype=float)
+        mat = np.array([[m[y][c] for c in cols] for y in actions], dtype=float)
         norm = mat / np.maximum(mat.sum(axis=1, keepdims=True), 1)
         ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)
-        for i in range(len(ACTIONS)):
+        for i in range(len(actions)):
             for j in range(len(cols)):
                 ax.text(j, i, f"{int(mat[i, j])}", ha="center", va="center",
                         color="white" if norm[i, j] > 0.6 else "black", fontsize=9)
         ax.set_xticks(range(len(cols)), cols, rotation=30, fontsize=8)
-        ax.set_yticks(range(len(ACTIONS)), ACTIONS, fontsize=8)
+        ax.set_yticks(range(len(actions)), actions, fontsize=8)
         ax.set_xlabel("answer")
         ax.set_ylabel("label")
         ax.set_title(f"{r['label']} ({r['decoder']}): acc {100 * r['metrics']['accuracy']:.0f}%", fontsize=9)

@@ -3,8 +3,9 @@
 Every model answers the split's stored prompts (the exact conversations the dataset holds,
 rendered when it was built); the rule engine answers the stored observations (a sanity row:
 the labels are its own decisions, so it must score 100%). An LLM's answer is read with the
-reward spec's parser (generate) or is the most likely of the three responses (score); an
-unparseable answer is its own confusion column and never correct.
+reward spec's parser (generate) or is the most likely of the responses of the dataset rule
+spec's declared actions (score); an unparseable answer is its own confusion column and never
+correct. Every model must act in the dataset's vocabulary; the metrics are per declared action.
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
             warn(f"{ref.label} was trained on other prompt files than {dataset} was rendered with "
                  f"({', '.join(diff)} differ): its answers are to prompts it never saw the like of")
     labels = list(ds["action"])
+    actions = _vocabulary(models, data_setup)
     rows = []
     for ref in models:
         t0 = time.perf_counter()
@@ -79,7 +81,7 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
         else:
             predicted, seconds = _llm(ref, ds, data_setup, decoder, batch_size, dtype)
             row_decoder = decoder
-        metrics = classification(predicted, labels)
+        metrics = classification(predicted, labels, actions.names)
         rows.append({"label": ref.label, "model": ref.describe(), "decoder": row_decoder, "metrics": metrics,
                      "latency_per_sample_s": seconds / len(labels), "seconds": seconds,
                      "wall_s": time.perf_counter() - t0})
@@ -98,6 +100,19 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
         write_json(files["json"], {"dataset": str(dataset), "split": split, "samples": len(labels),
                                    "decoder": decoder, "rows": rows})
     return OfflineResult(rows, files, tables)
+
+
+def _vocabulary(models: list[ModelRef], data_setup):
+    """The dataset rule spec's actions; a model trained or declared on other actions is refused."""
+    from toolkit.spec.actions import check_vocabulary
+    from toolkit.spec.rules import load_rulespec
+
+    actions = load_rulespec(data_setup.rules).actions
+    for ref in models:
+        rules = ref.rules if ref.kind == "rules" else prompt_setup(ref.manifest).rules if ref.manifest else None
+        if rules is not None:
+            check_vocabulary(actions, load_rulespec(rules).actions, f"{ref.label} against the dataset")
+    return actions
 
 
 def _rules(ref: ModelRef, ds, data_setup) -> tuple[list[str], float]:

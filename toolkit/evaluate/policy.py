@@ -6,10 +6,12 @@ generation prompt, and all agents of a step go through the model together:
 
 - `generate` (the paper's decoder): greedy decoding of at most `max_new_tokens` (10, as in the
   paper), one left-padded batch; the text is read by the reward spec's action parser. An
-  unparseable answer (no action, or two different ones) flies `hold` and is counted in `invalid`.
-- `score` (constrained): the log-likelihood of each of the three responses the response
-  template renders ("The recommended action is: Accelerate." ...), computed in one forward pass
-  over agents x 3 sequences; the most likely response wins. It can never be unparseable.
+  unparseable answer (no action, or two different ones) flies the rule spec's first action that
+  changes nothing (its first action if none does) and is counted in `invalid`.
+- `score` (constrained): the log-likelihood of the response the response template renders for
+  each of the rule spec's K declared actions ("The recommended action is: <Action>."), computed
+  in one forward pass over agents x K sequences; the most likely response wins. It can never be
+  unparseable.
 
 Both decoders left-pad and pass explicit position ids, so a row of a batch sees exactly what it
 would see alone; the scorer asks the model only for the logits of the last positions (the
@@ -22,7 +24,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
-from toolkit.spec.observation import ACTIONS, Observation
+from toolkit.spec.observation import Observation
 
 DECODERS = ("score", "generate")
 
@@ -53,6 +55,19 @@ class Counters:
                 "latency_per_step_s": self.seconds / self.steps if self.steps else None}
 
 
+def check_responses(renderer, parser) -> dict[str, str]:
+    """Each declared action's response, which the parser must read back as that action (the
+    scorer's candidates, and what SFT teaches); else an error naming the rule spec, the
+    reward spec and the template."""
+    responses = {a: renderer.response(a) for a in renderer.actions.names}
+    for a, text in responses.items():
+        if parser(text) != a:
+            raise ValueError(f"{renderer.templates / 'response.j2'} renders {text!r} for {a!r} (an action of "
+                             f"{renderer.actions.file}), which the action parser of {parser.file or 'the reward spec'} "
+                             f"reads as {parser(text)!r}")
+    return responses
+
+
 class LLMPolicy:
     """The Policy protocol (`name`, `act`) over a Hugging Face causal LM."""
 
@@ -69,11 +84,10 @@ class LLMPolicy:
         if decision_interval_s is not None:
             self.decision_interval_s = float(decision_interval_s)
         self.pad_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else tokenizer.eos_token_id
-        self.responses = {a: renderer.response(a) for a in ACTIONS}
-        for a, text in self.responses.items():   # the scorer's candidates must parse to their own action
-            if parser(text) != a:
-                raise ValueError(f"the response template renders {text!r} for {a!r}, which the action parser "
-                                 f"reads as {parser(text)!r}")
+        self.actions = renderer.actions   # the rule spec's: what the simulator makes of the answers
+        self.names = self.actions.names
+        self.fallback = self.actions.neutral or self.names[0]
+        self.responses = check_responses(renderer, parser)
         self.counters = Counters()
         self.last_texts: list[str] = []
 
@@ -102,11 +116,11 @@ class LLMPolicy:
     # -- the Policy protocol -------------------------------------------------------------------
     def act(self, observations: Sequence[Observation]) -> list[str]:
         prompts = [self.renderer.prompt_messages(o) for o in observations]
-        return [a or "hold" for a in self.predict(prompts)]
+        return [a or self.fallback for a in self.predict(prompts)]
 
     def predict(self, prompts: Sequence[list[dict[str, str]]]) -> list[str | None]:
         """One action per prompt (system + user messages); None where a generation is unparseable
-        (counted in `counters.invalid`; `act` flies hold instead)."""
+        (counted in `counters.invalid`; `act` flies the fallback action instead)."""
         if not prompts:
             return []
         t0 = time.perf_counter()
@@ -127,7 +141,7 @@ class LLMPolicy:
                 answers += [self.parser(t) for t in got]
             else:
                 scores = self.score(chunk)
-                answers += [ACTIONS[max(range(len(ACTIONS)), key=s.__getitem__)] for s in scores]
+                answers += [self.names[max(range(len(self.names)), key=s.__getitem__)] for s in scores]
         out = [answers[where[k]] for k in keys]
         texts = [texts[where[k]] for k in keys] if texts else []
         dt = time.perf_counter() - t0
@@ -182,7 +196,7 @@ class LLMPolicy:
         a full conversation does not tokenize as head + continuation."""
         head = self.tokenizer(self._prefix(prompt), add_special_tokens=False)["input_ids"]
         conts = []
-        for a in ACTIONS:
+        for a in self.names:
             text = self.tokenizer.apply_chat_template(
                 list(prompt) + [{"role": "assistant", "content": self.responses[a]}], tokenize=False)
             ids = self.tokenizer(text, add_special_tokens=False)["input_ids"]
@@ -242,12 +256,12 @@ class LLMPolicy:
         return out
 
     def score(self, prompts: Sequence[list[dict[str, str]]]) -> list[list[float]]:
-        """Log-likelihood of each action's response (in ACTIONS order) after each prompt.
+        """Log-likelihood of each action's response (in the spec's order) after each prompt.
 
         Shared work is done once: the system prompt's keys/values are computed once per policy
         and reused by every agent and step; one forward pass over the agents runs each prompt and
-        the part of the response the three candidates share ("The recommended action is:"); one
-        pass over agents x 3 rows scores the tokens where the candidates differ (the action word
+        the part of the response the K candidates share ("The recommended action is:"); one
+        pass over agents x K rows scores the tokens where the candidates differ (the action word
         and what follows it). Exact: the same log-likelihoods as scoring every full sequence
         (`score_full`, the fallback when the tokenization does not split this way)."""
         parts = self._tokenize_for_scoring(prompts)
@@ -297,17 +311,17 @@ class LLMPolicy:
     def _score_shared(self, parts, prefix) -> list[list[float]]:
         """One forward pass, one row per agent, on top of the cached system prefix:
 
-            [left padding | the prompt after the prefix | the response tokens the three candidates
+            [left padding | the prompt after the prefix | the response tokens the K candidates
              share | candidate 1's own tokens | candidate 2's | candidate 3's]
 
         A block mask lets each candidate's tokens see the prompt, the shared tokens and their own
         earlier tokens only (positions restart for each candidate), so every candidate is scored
-        exactly as if it were alone, and the prompt is run once for all three."""
+        exactly as if it were alone, and the prompt is run once for all K."""
         import torch
         from transformers.cache_utils import DynamicCache
 
         ids0, kv = prefix
-        P, B, K, dev = len(ids0), len(parts), len(ACTIONS), self.model.device
+        P, B, K, dev = len(ids0), len(parts), len(self.names), self.model.device
         rows, segs, offs, plan = [], [], [], []
         for head, conts in parts:
             c = next((i for i in range(min(map(len, conts))) if len({t[i] for t in conts}) > 1),
@@ -351,7 +365,7 @@ class LLMPolicy:
         for i, (n_shared, c, starts, lens) in enumerate(plan):
             start = W - len(rows[i])                                            # the row's left padding
             last_shared = start + n_shared - 1
-            for t in range(c):                                                  # shared response tokens: all three
+            for t in range(c):                                                  # shared response tokens: all K
                 at = start + n_shared - c + t
                 for a in range(K):
                     q_rows.append(i), q_pos.append(at - 1 - base), q_tok.append(rows[i][at - start]), q_cand.append(a)
@@ -368,7 +382,7 @@ class LLMPolicy:
         return scores.view(B, K).tolist()
 
     def score_full(self, prompts: Sequence[list[dict[str, str]]]) -> list[list[float]]:
-        """The same log-likelihoods the plain way: one forward pass over len(prompts) x 3 full
+        """The same log-likelihoods the plain way: one forward pass over len(prompts) x K full
         sequences (prompt + response), left-padded; only the last positions' logits are kept."""
         import torch
 
@@ -376,7 +390,7 @@ class LLMPolicy:
         for p, got in zip(prompts, self._tokenize_for_scoring(prompts)):
             if got is None:       # tokenization merges across the boundary: score the full texts
                 head = self.tokenizer(self._prefix(p), add_special_tokens=False)["input_ids"]
-                for a in ACTIONS:
+                for a in self.names:
                     text = self.tokenizer.apply_chat_template(
                         list(p) + [{"role": "assistant", "content": self.responses[a]}], tokenize=False)
                     ids = self.tokenizer(text, add_special_tokens=False)["input_ids"]
@@ -398,7 +412,7 @@ class LLMPolicy:
         target = ids[:, ids.shape[1] - keep + 1:]
         tok = logp.gather(-1, target[..., None])[..., 0]          # (rows, keep - 1)
         scores = [float(tok[i, tok.shape[1] - n:].sum()) for i, n in enumerate(spans)]
-        return [scores[k:k + len(ACTIONS)] for k in range(0, len(scores), len(ACTIONS))]
+        return [scores[k:k + len(self.names)] for k in range(0, len(scores), len(self.names))]
 
 
 def _buckets(lengths: list[int], spread: float = 1.2, slack: int = 8) -> list[list[int]]:

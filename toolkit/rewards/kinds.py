@@ -14,7 +14,7 @@ reads and its parameters (a strict pydantic model, so a wrong parameter is a fil
                   under FIRST) prescribes a, and no override would change a (it keeps the
                   speed within limits): a defensible action the rule order did not pick,
     `violation`   otherwise (no firing rule supports it, or an override forbids it, such as
-                  the accelerate that the speed-limit override turned into hold),
+                  an action the shipped spec's speed-limit override replaces),
     `unparseable` if the completion names no single action.
   A row without an observation scores None (TRL leaves it out of that component's mean).
 """

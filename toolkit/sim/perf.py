@@ -4,7 +4,7 @@ OpenAP's rotor entries cap speed below the paper's (AMZN 44 m/s, M600 18 m/s) an
 resets every rotor's acceleration limit to 3.5 m/s^2 at each performance update. This
 subclass keeps OpenAP for everything else and lets the simulation set per aircraft
 the speed range and the acceleration (BlueSky ramps speed at `axmax`), so an
-accelerate action really takes the declared time. Import only after `bs.init`.
+action's speed step really takes the declared time. Import only after `bs.init`.
 """
 
 from __future__ import annotations

@@ -3,9 +3,9 @@
 A rule spec declares its actions (README, "Writing a rule spec"):
 
     actions:
-      accelerate: {description: increase the speed, speed_steps: 1}
-      hold:       {description: keep the current speed, speed_steps: 0}
-      decelerate: {description: reduce the speed, speed_steps: -1}
+      speed_up:  {description: increase the speed, speed_steps: 1}
+      keep:      {description: keep the current speed, speed_steps: 0}
+      climb:     {description: climb 30 m, speed_steps: 0, altitude_change_m: 30}
 
 or lists names whose meanings are the documented defaults (toolkit/spec/actions.yaml). The
 order is the order prompts list them. Every layer reads this one declaration: the engines'

@@ -58,7 +58,7 @@ class ParserSpec(_Strict):
                                      "the group 'action' (or the first group, or the whole match) is the action")
     vocabulary: list[str] | None = Field(None, description="actions to recognise; default: the rule spec's actions")
     aliases: dict[str, str] = Field(default_factory=dict,
-                                    description="other words read as an action, e.g. {maintain: hold}")
+                                    description="other words read as an action, e.g. {maintain: keep}")
 
 
 class ComponentSpec(_Strict):
@@ -94,7 +94,8 @@ class ParserTimeout(ValueError):
 class ActionParser:
     """Reads the one action a completion names; `None` when it names none or two different ones."""
 
-    def __init__(self, pattern: str, vocabulary: list[str], aliases: dict[str, str] | None = None):
+    def __init__(self, pattern: str, vocabulary: list[str], aliases: dict[str, str] | None = None, file: str = ""):
+        self.file = file  # the reward spec it comes from, for errors
         self.vocabulary = [v.lower() for v in vocabulary]
         self.aliases = {k.lower(): v.lower() for k, v in (aliases or {}).items()}
         words = sorted(set(self.vocabulary) | set(self.aliases), key=len, reverse=True)
@@ -139,8 +140,8 @@ class ActionParser:
 
     def responses(self, template: str) -> dict[str, str]:
         """The response text for every action, made from one response (e.g. the target) by replacing
-        the action it names, keeping its capitalisation: 'The recommended action is: Hold.' ->
-        {'accelerate': '... Accelerate.', 'hold': '... Hold.', 'decelerate': '... Decelerate.'}."""
+        the action it names, keeping its capitalisation: 'The recommended action is: Keep.' ->
+        {'speed_up': '... Speed_up.', 'keep': '... Keep.', ...}."""
         matches = [m for m in self.matches(template)
                    if self.aliases.get(self._word(m).lower(), self._word(m).lower()) in self.vocabulary]
         if not matches:
@@ -187,7 +188,7 @@ class CompiledRewardSpec:
         if "{actions}" not in spec.parser.pattern:
             raise source.error(("parser", "pattern"), "the pattern must contain '{actions}'")
         try:
-            self.parser = ActionParser(spec.parser.pattern, vocab, spec.parser.aliases)
+            self.parser = ActionParser(spec.parser.pattern, vocab, spec.parser.aliases, source.file)
             self.parser.probe()
         except regex.error as exc:
             raise source.error(("parser", "pattern"), f"not a valid regex: {exc}") from None

@@ -73,8 +73,8 @@ class Configuration(_Strict):
     bluesky_type: str = Field(min_length=1, description="BlueSky/OpenAP aircraft type used for CRE")
     min_speed_mps: float = Field(ge=0, le=MAX_SPEED_MPS, description="0..300 m/s")
     max_speed_mps: float = Field(gt=0, le=MAX_SPEED_MPS, description="up to 300 m/s")
-    accel_mps2: float = Field(gt=0, le=100, description="magnitude of one accelerate/decelerate action, "
-                                                        "up to 100 m/s2")
+    accel_mps2: float = Field(gt=0, le=100, description="speed change per second of one speed step "
+                                                        "(an action's speed_steps), up to 100 m/s2")
     sensing_range_m: float = Field(gt=0, le=MAX_DISTANCE_M, description="up to 100 km")
     desired_speed_mps: Range = Field(description="each drone's desired speed is drawn from this range")
 

@@ -63,6 +63,8 @@ def prepare(experiment: str | os.PathLike, overrides: dict[str, Any] | None, sta
     lora = common.lora_config(loaded)
     eval_roles = {r: ("evaluation",) for r in EVAL_ROLES} if exp.evaluation.split is not None else {}
     data, mapping = common.load_data(loaded, {**eval_roles, **roles})
+    if parser is not None and "action" in mapping:
+        _check_labels(loaded, data, mapping["action"], parser)
     train_map = {r: mapping[r] for r in roles}
     train = common.select(data[exp.dataset.train_split], train_map, exp.dataset.max_train_samples)
     evalset = common.select(data[exp.dataset.eval_split], train_map) if exp.dataset.eval_split else None
@@ -71,6 +73,17 @@ def prepare(experiment: str | os.PathLike, overrides: dict[str, Any] | None, sta
     model, tokenizer = common.load_model(loaded, source)
     common.save_inputs(loaded, config, source, extra_files)
     return Run(loaded, config, lora, data, mapping, train, evalset, source, model, tokenizer, parser, reward_set)
+
+
+def _check_labels(loaded, data, column: str, parser) -> None:
+    """Every label of the dataset must be an action the reward spec's parser reads (its rule
+    spec declares the dataset's actions); else accuracy and rewards would miss them."""
+    labels = sorted({a for split in data.values() for a in split[column]})
+    unread = [a for a in labels if a not in parser.vocabulary]
+    if unread:
+        raise loaded.error(("rewards",), f"the dataset {loaded.dataset_path} has the actions {', '.join(unread)}, "
+                                         f"which the parser of {parser.file} does not read "
+                                         f"(it reads {', '.join(parser.vocabulary)})")
 
 
 def finish(run: Run, trainer) -> None:

@@ -10,9 +10,11 @@ import yaml
 from typer.testing import CliRunner
 
 from toolkit.cli import app
-from toolkit.spec.observation import ACTIONS, Observation
+from toolkit.spec.observation import Observation
+from toolkit.spec.rules import load_rulespec
 
 ROOT = Path(__file__).resolve().parents[2]
+ACTIONS = load_rulespec(ROOT / "rulespecs" / "deconfliction.yaml").actions.names   # the shipped vocabulary
 SPEC = ROOT / "experiments" / "datasets" / "default.yaml"
 runner = CliRunner()
 

@@ -1,8 +1,9 @@
 """Rule specs with other vocabularies, made from the shipped one, and the files that go with them.
 
 - FIVE: the shipped rules with two strengths each way (`accelerate_hard`: 2 speed steps,
-  `decelerate_hard`: -2), picked by the collision tie-break and the same-route threat; the
-  speed-limit override is the shipped one, unchanged: it reads next_speed(action).
+  `decelerate_hard`: -2), picked by the collision tie-break, the same-route threat, far and
+  clear below the desired speed, and far with a threat ahead; the speed-limit override is the
+  shipped one, unchanged: it reads next_speed(action).
 - RENAMED: the shipped spec with speed_up / keep / slow_down (other names, other descriptions),
   which the shipped user template and descriptors cannot serve (they name `accelerate`), so it
   comes with its own templates, descriptors and reward spec.
@@ -45,8 +46,11 @@ def _actions_block(text: str, block: str) -> str:
 
 def five_spec_text() -> str:
     text = _actions_block(RULES.read_text(), FIVE_ACTIONS)
-    for rule in ("near_collision_faster", "near_threat_ahead_same_route"):
+    for rule in ("near_collision_faster", "near_threat_ahead_same_route", "far_clear_slow", "far_threat_ahead"):
         text, n = re.subn(rf"(id: {rule}\n    when: .*\n    then: )(\w+)", lambda m: m[1] + m[2] + "_hard", text)
+        assert n == 1
+    for rule in ("far_clear_slow", "far_threat_ahead"):
+        text, n = re.subn(rf"(      expect: )(\w+)(\n      rule: {rule}\n)", r"\1\2_hard\3", text)
         assert n == 1
     # the example of the collision tie-break expects the strong action, from a speed that two
     # steps (2 x 1.71 x 5 m/s) keep under the maximum of 44.88 m/s (from 30 m/s, the speed limit
@@ -93,16 +97,17 @@ def specs(tmp_path_factory) -> dict[str, Path]:
     return {"five": d / "five.yaml", "renamed": d / "renamed.yaml", "dir": d}
 
 
-def small_scenario(folder: Path, name: str = "small", per_route: int = 2, cap_s: float = 400) -> Path:
-    """Scenario A's routes with fewer drones and a time cap: an episode in seconds."""
+def small_scenario(folder: Path, name: str = "small", per_route: int = 1, cap_s: float = 300) -> Path:
+    """Scenario A's routes with fewer drones and an earlier time cap: a short episode."""
     doc = yaml.safe_load((SCENARIOS / "A.yaml").read_text())
-    for key in ("agents", "airspace", "sim"):
+    for key in ("agents", "airspace"):
         doc[key] = str(SCENARIOS / doc[key])
+    sim = folder / f"{name}_sim.yaml"
+    sim.write_text(re.sub(r"(?m)^time_cap_s: .*$", f"time_cap_s: {cap_s}", (SCENARIOS / "sim.yaml").read_text()))
+    doc["sim"] = str(sim)
     doc["name"] = name
     doc["traffic"]["per_route"] = per_route
     doc["traffic"]["spawn_window_s"] = {"min": 0, "max": 120}
     path = folder / f"{name}.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
-    from toolkit.sim import load_scenario
-    load_scenario(path, {"sim.time_cap_s": cap_s})  # the override must exist
     return path

@@ -35,26 +35,49 @@ def _targets(result, actions, scenario):
     return out
 
 
+class _Cycling:
+    """Each drone flies the vocabulary's actions in turn, one per decision."""
+
+    def __init__(self, actions):
+        self.actions, self.name, self.count = actions, "cycling", {}
+
+    def act(self, observations):
+        out = []
+        for o in observations:
+            k = self.count.get(o.ownship.id, 0)
+            self.count[o.ownship.id] = k + 1
+            out.append(self.actions.names[k % len(self.actions)])
+        return out
+
+
 def test_the_target_speed_moves_by_the_declared_steps(specs, scenario):
     from toolkit.sim import rule_policy, run_episode
 
-    policy = rule_policy(specs["five"], scenario.sim.decision_interval_s)
-    result = run_episode(scenario, 3, policy, record_observations=True)
     actions = load_rulespec(specs["five"]).actions
-    rows = _targets(result, actions, scenario)
-    assert len(rows) == len(result.speed_commands) > 100
-    assert all(target == want for target, want, _, _ in rows)
-    flown = {a for _, _, a, _ in rows}
-    assert len(flown) >= 3 and flown & {"accelerate_hard", "decelerate_hard"}
-    # a strong action that no limit clips moves the target by exactly two steps
     T = scenario.sim.decision_interval_s
-    hard = [(t, o, actions[a].speed_steps) for t, _, a, o in rows if a.endswith("_hard")]
-    assert any(t == o.ownship.speed_mps + k * o.ownship.accel_mps2 * T for t, o, k in hard)
-    # the drone's last_action is the previous declared action; before its first, the idle one
-    last: dict[str, str] = {}
-    for (_, _, agent, obs), a in zip(result.observations, result.actions):
-        assert obs.ownship.last_action == last.get(agent, "hold")
-        last[agent] = a
+    for policy in (_Cycling(actions), rule_policy(specs["five"], T)):
+        result = run_episode(scenario, 3, policy, record_observations=True)
+        rows = _targets(result, actions, scenario)
+        assert len(rows) == len(result.speed_commands) > 100
+        assert all(target == want for target, want, _, _ in rows)
+        # the drone's last_action is the previous declared action; before its first, the idle one
+        last: dict[str, str] = {}
+        for (_, _, agent, obs), a in zip(result.observations, result.actions):
+            assert obs.ownship.last_action == last.get(agent, "hold")
+            last[agent] = a
+        if isinstance(policy, _Cycling):
+            assert {a for _, _, a, _ in rows} == set(actions.names)
+            # a strong action that no limit clips moves the target by exactly two steps
+            hard = [(t, o, actions[a].speed_steps) for t, _, a, o in rows if a.endswith("_hard")]
+            assert any(t == o.ownship.speed_mps + k * o.ownship.accel_mps2 * T for t, o, k in hard)
+            # and BlueSky flies it: it ramps at accel, so a one-step target is reached a decision
+            # later (two steps take two decisions)
+            speeds = {(agent, t): o.ownship.speed_mps for _, t, agent, o in result.observations}
+            moved = [(speeds[(agent, t + T)] - o.ownship.speed_mps, target - o.ownship.speed_mps)
+                     for (_, t, agent, o), target, a in zip(result.observations, (c[2] for c in result.speed_commands),
+                                                            result.actions)
+                     if (agent, t + T) in speeds and abs(actions[a].speed_steps) <= 1]
+            assert moved and sum(abs(got - want) < 0.2 for got, want in moved) > 0.9 * len(moved)
 
 
 class _Scripted:

@@ -98,7 +98,7 @@ def test_a_system_prompt_with_a_dict_of_names_is_refused(specs, tmp_path):
 def test_a_response_that_renders_two_actions_alike_is_refused(specs, tmp_path):
     shutil.copytree(TEMPLATES, tmp_path / "t")
     (tmp_path / "t" / "response.j2").write_text("The recommended action is: {{ action[:5] }}.")
-    with pytest.raises(SpecError, match=r"renders accelerate_hard, accelerate of .* as the same text"):
+    with pytest.raises(SpecError, match=r"actions .accelerate_hard. and .accelerate. of .* render the same response"):
         _renderer(specs["five"], tmp_path / "t")
 
 

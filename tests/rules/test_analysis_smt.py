@@ -10,7 +10,10 @@ from typer.testing import CliRunner
 from toolkit.cli import app
 from toolkit.rules import load_engine
 from toolkit.rules.analysis import EncodingMismatch, check, table
-from toolkit.spec.observation import ACTIONS, Observation
+from toolkit.spec.actions import default_action_set
+from toolkit.spec.observation import Observation
+
+ACTIONS = default_action_set().names   # the documented default vocabulary
 
 runner = CliRunner()
 

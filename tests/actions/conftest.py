@@ -49,20 +49,16 @@ def five_spec_text() -> str:
     for rule in ("near_collision_faster", "near_threat_ahead_same_route", "far_clear_slow", "far_threat_ahead"):
         text, n = re.subn(rf"(id: {rule}\n    when: .*\n    then: )(\w+)", lambda m: m[1] + m[2] + "_hard", text)
         assert n == 1
-    for rule in ("far_clear_slow", "far_threat_ahead"):
+    for rule in ("far_clear_slow", "far_threat_ahead", "near_threat_ahead_same_route"):
         text, n = re.subn(rf"(      expect: )(\w+)(\n      rule: {rule}\n)", r"\1\2_hard\3", text)
         assert n == 1
-    # the example of the collision tie-break expects the strong action, from a speed that two
-    # steps (2 x 1.71 x 5 m/s) keep under the maximum of 44.88 m/s (from 30 m/s, the speed limit
-    # turns it into hold: the next example)
-    text, n = re.subn(r"(ownship: \{dist_to_next_wpt_m: 300, )speed_mps: 30(\}\n        intruders: \[\{distance_m: 120, "
-                      r"speed_mps: 25\}\]\n      expect: )accelerate(\n      rule: near_collision_faster)",
-                      r"\1speed_mps: 27\2accelerate_hard\3", text)
+    text, n = re.subn(r"(      expect: )accelerate(\n      rule: near_collision_faster)", r"\1accelerate_hard\2", text)
     assert n == 1
-    text += """    - name: two steps from 30 m/s would pass the maximum, so the strong acceleration becomes hold
+    # 42 m/s: one step (1.71 x 1 s) stays under the maximum of 44.88 m/s, two would pass it
+    text += """    - name: two steps from 42 m/s would pass the maximum, so the strong acceleration becomes hold
       given:
-        ownship: {dist_to_next_wpt_m: 300, speed_mps: 30}
-        intruders: [{distance_m: 120, speed_mps: 25}]
+        ownship: {dist_to_next_wpt_m: 300, speed_mps: 42}
+        intruders: [{distance_m: 120, speed_mps: 25, same_route: false, route_id: R2}]
       expect: hold
       rule: speed_limit
 """

@@ -91,10 +91,10 @@ def test_rules_and_examples_must_use_declared_actions(tmp_path):
      "next_speed takes an action name in quotes, or `action` in an override"),
     ("next_speed(action) > max(", "action == 'acelerate' or next_speed(action) > max(",
      "'acelerate' is not an action; the spec declares accelerate, hold, decelerate"),
-    ("when: near and collision_risk and speed_advantage > 0",
-     "when: near and collision_risk and next_speed(action) > 0", "next_speed takes an action name in quotes"),
-    ("when: near and collision_risk and speed_advantage > 0",
-     "when: near and collision_risk and ownship.last_action == 'faster'", "'faster' is not an action"),
+    ("when: near and collision_pair and speed_advantage > 0",
+     "when: near and collision_pair and next_speed(action) > 0", "next_speed takes an action name in quotes"),
+    ("when: near and collision_pair and speed_advantage > 0",
+     "when: near and collision_pair and ownship.last_action == 'faster'", "'faster' is not an action"),
 ])
 def test_next_speed_and_action_strings_are_checked(tmp_path, old, new, message):
     text = RULES.read_text()
@@ -118,18 +118,19 @@ def test_next_speed_needs_the_decision_interval(tmp_path):
 def test_last_action_is_one_of_the_specs_actions(tmp_path):
     text = RULES.read_text().replace("sensing_range_m: 1000, last_action: hold", "sensing_range_m: 1000, "
                                      "last_action: coast", 1)
-    with pytest.raises(SpecError, match=r"examples\.cases\[0\]\.given: ownship\.last_action: 'coast' is not an "
+    with pytest.raises(SpecError, match=r"examples\.cases\[\d+\]\.given: ownship\.last_action: 'coast' is not an "
                                         r"action of .*\(accelerate, hold, decelerate\)"):
         load_rulespec(_spec(tmp_path, text))
 
 
 # -- the effect as a spec quantity ----------------------------------------------------------------
 def _obs(speed: float, **own) -> Observation:
-    compiled = load_rulespec(RULES)
-    base = compiled.examples[0][1].model_dump()
-    base["ownship"].update(speed_mps=speed, dist_to_next_wpt_m=300.0, **own)
-    base["intruders"] = [{**base["intruders"][0], "distance_m": 120.0, "speed_mps": 1.0}]
-    return Observation.model_validate(base)
+    """Near the waypoint, a slower drone of another route inside the collision distance: the
+    collision tie-break (the five-action spec: accelerate_hard) decides."""
+    d = load_rulespec(RULES).spec.examples.defaults
+    return Observation.model_validate({
+        "ownship": {**d["ownship"], "speed_mps": speed, "dist_to_next_wpt_m": 300.0, **own},
+        "intruders": [{**d["intruder"], "distance_m": 120.0, "speed_mps": 1.0, "same_route": False, "route_id": "R2"}]})
 
 
 def test_the_speed_limit_reads_the_declared_steps(specs):
@@ -137,7 +138,8 @@ def test_the_speed_limit_reads_the_declared_steps(specs):
     v + 2 a T passes the maximum, for the native and the durable engine, one row and a batch."""
     native = load_engine(specs["five"])
     durable = load_engine(specs["five"], engine="durable")
-    a, T, vmax = 1.71, 5.0, 44.88
+    probe = _obs(20.0).ownship
+    a, T, vmax = probe.accel_mps2, native.parameters["decision_interval_s"], probe.max_speed_mps
     edge = vmax - 2 * a * T            # the fastest speed two steps may start from
     below, above = _obs(math.nextafter(edge, 0)), _obs(math.nextafter(edge, 99))
     assert below.ownship.speed_mps + 2 * a * T <= vmax < above.ownship.speed_mps + 2 * a * T

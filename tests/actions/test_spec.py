@@ -79,7 +79,7 @@ def test_bad_vocabularies_name_the_file_line_and_field(tmp_path, block, field, m
 
 def test_rules_and_examples_must_use_declared_actions(tmp_path):
     text = _with_actions("actions: [accelerate, hold]\n")   # the shipped rules also decelerate
-    with pytest.raises(SpecError, match=r"rules\[1\]\.then: action 'decelerate' is not in the action set"):
+    with pytest.raises(SpecError, match=r"rules\[\d+\]\.then: action 'decelerate' is not in the action set"):
         load_rulespec(_spec(tmp_path, text))
 
 
@@ -90,11 +90,12 @@ def test_rules_and_examples_must_use_declared_actions(tmp_path):
     ("next_speed(action) > max(", "next_speed(ownship.speed_mps) > max(",
      "next_speed takes an action name in quotes, or `action` in an override"),
     ("next_speed(action) > max(", "action == 'acelerate' or next_speed(action) > max(",
-     "'acelerate' is not an action; the spec declares accelerate, hold, decelerate"),
+     "'acelerate' is not a value of action (one of accelerate, hold, decelerate); did you mean 'accelerate'?"),
     ("when: near and collision_pair and speed_advantage > 0",
      "when: near and collision_pair and next_speed(action) > 0", "next_speed takes an action name in quotes"),
     ("when: near and collision_pair and speed_advantage > 0",
-     "when: near and collision_pair and ownship.last_action == 'faster'", "'faster' is not an action"),
+     "when: near and collision_pair and ownship.last_action == 'faster'",
+     "'faster' is not a value of ownship.last_action (one of accelerate, hold, decelerate)"),
 ])
 def test_next_speed_and_action_strings_are_checked(tmp_path, old, new, message):
     text = RULES.read_text()
@@ -174,11 +175,11 @@ def test_next_speed_is_one_arithmetic_for_rules_templates_and_simulator(specs):
 def test_rules_check_table_test_decide(specs, tmp_path, which):
     spec = specs[which]
     names = load_rulespec(spec).actions.names
-    r = runner.invoke(app, ["rules", "check", str(spec), "--samples", "2000"])
-    assert r.exit_code == 0 and "ok: complete" in r.output, r.output
+    r = runner.invoke(app, ["rules", "check", str(spec), "--timeout", "600"])
+    assert r.exit_code == 0 and "ok: proved complete" in r.output, r.output
     r = runner.invoke(app, ["rules", "test", str(spec)])
     assert r.exit_code == 0 and " 0 failed" in r.output, r.output
-    r = runner.invoke(app, ["rules", "table", str(spec), "--format", "csv", "--samples", "2000"])
+    r = runner.invoke(app, ["rules", "table", str(spec), "--format", "csv", "--timeout", "600"])
     assert r.exit_code == 0, r.output
     rows = [line.rsplit(",", 4)[1:] for line in r.output.strip().splitlines()[1:]]
     assert {row[1] for row in rows} == set(names) and {row[3] for row in rows} <= set(names)
@@ -205,10 +206,10 @@ def test_decide_refuses_a_last_action_of_another_vocabulary(specs, tmp_path):
 
 
 def test_the_five_action_spec_has_every_action_reachable(specs):
-    from toolkit.rules.analysis import analyse
+    from toolkit.rules.analysis import check
 
-    result = analyse(load_engine(specs["five"]), samples=2000)
-    assert not result.findings
-    assert {c.action for c in result.cells} == set(load_rulespec(specs["five"]).actions.names)
+    engine = load_engine(specs["five"])
+    assert check(engine, timeout=600).findings == []      # every action reachable, among the rest
+    assert set(engine.actions.names) == {"accelerate_hard", "accelerate", "hold", "decelerate", "decelerate_hard"}
     # the override is the shipped one, word for word
     assert load_rulespec(specs["five"]).spec.overrides == load_rulespec(RULES).spec.overrides

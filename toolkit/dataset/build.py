@@ -63,7 +63,8 @@ class Plan:
             raise SpecError(f"fails `toolkit rules check` ({len(findings)} findings; first: {f.kind}: {f.message})",
                             self.loaded.rules)
         self.renderer = load_renderer(descriptors=self.loaded.descriptors, templates=self.loaded.templates,
-                                      parameters=self.engine.parameters, overrides=s.descriptor_overrides or None)
+                                      parameters=self.engine.parameters, overrides=s.descriptor_overrides or None,
+                                      actions=self.engine.compiled.actions)
         self.simulation = {  # what the shards depend on; labels and prompts are not part of it
             "scenario_digest": self.scenario.digest, "rules_sha256": sha256_file(self.loaded.rules),
             "rule_parameters": dict(self.rules.parameters), "seed": s.seed}
@@ -224,6 +225,7 @@ def assemble(plan: Plan, docs: dict[int, dict], timing: dict[str, float]) -> dic
         "name": s.name, "command": f"toolkit build-dataset {plan.loaded.file}", "spec": plan.loaded.resolved(),
         "seed": s.seed, "episodes": s.episodes, "episode_splits": {str(e): name for e, name in sorted(split.items())},
         "simulation": plan.simulation, "rule_parameters": plan.engine.parameters,
+        "actions": [dict(a) for a in plan.engine.compiled.actions.template_data()],
         "descriptor_overrides": s.descriptor_overrides, "files": files},
         Inputs(plan.rules, plan.loaded.descriptors, plan.renderer), s.output.parquet, carry=("shards", LOCK))
     timing["write_s"] = time.perf_counter() - t

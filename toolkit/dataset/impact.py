@@ -46,7 +46,8 @@ def impact(old: str | Path, new: str | Path, dataset: str | Path, new_overrides:
                for p, extra in ((old, {}), (new, new_overrides or {}))]
     renderer = load_renderer(descriptors=manifest.descriptors, templates=manifest.templates,
                              parameters=engines[1].parameters,
-                             overrides=manifest.manifest.descriptor_overrides or None)
+                             overrides=manifest.manifest.descriptor_overrides or None,
+                             actions=engines[1].compiled.actions)
     dd = load_from_disk(str(dataset))
     confusion: dict[str, Counter] = {}
     pairs: Counter = Counter()

@@ -49,7 +49,8 @@ def relabel(dataset: str | Path, out: str | Path | None = None, rules: str | Pat
         descriptor_overrides = {} if descriptors else dict(m.descriptor_overrides)
     descriptors_path = Path(descriptors).resolve() if descriptors else old.descriptors
     renderer = load_renderer(descriptors=descriptors_path, templates=Path(templates).resolve() if templates
-                             else old.templates, parameters=engine.parameters, overrides=descriptor_overrides or None)
+                             else old.templates, parameters=engine.parameters, overrides=descriptor_overrides or None,
+                             actions=engine.compiled.actions)
     inputs = Inputs(setup, descriptors_path, renderer)
     _check_output(out, dataset, in_place, inputs)
     dd = load_from_disk(str(dataset))
@@ -65,6 +66,7 @@ def relabel(dataset: str | Path, out: str | Path | None = None, rules: str | Pat
     fields = {"name": m.name, "command": f"toolkit relabel {dataset}", "seed": m.seed, "episodes": m.episodes,
               "episode_splits": m.episode_splits, "simulation": m.simulation, "spec": spec,
               "rule_parameters": engine.parameters, "descriptor_overrides": descriptor_overrides,
+              "actions": [dict(a) for a in engine.compiled.actions.template_data()],
               "relabelled_from": m.hashes.content, "files": files}
     with output_lock(out):
         _check_output(out, dataset, in_place, inputs)

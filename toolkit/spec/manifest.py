@@ -72,6 +72,8 @@ class DatasetManifest(_Strict):
     descriptors: str = Field(description="relative to the manifest's folder")
     descriptor_overrides: dict[str, Any] = Field(default_factory=dict)
     templates: str = Field(description="relative to the manifest's folder")
+    actions: list[dict[str, Any]] = Field(default_factory=list,
+                                          description="the rule spec's declared actions, in prompt order")
     counts: dict[Split, int]
     statistics: dict[str, Any]
     determinability: dict[str, Any]

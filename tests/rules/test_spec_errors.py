@@ -11,6 +11,13 @@ from toolkit.spec.source import SpecError
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT = (ROOT / "rulespecs" / "deconfliction.yaml").read_text()
+RULES = yaml.safe_load(DEFAULT)["rules"]
+RULE_IDS = [r["id"] for r in RULES]
+
+
+def rule_with(when: str) -> int:
+    """The position of the shipped rule with this condition (the spec's order is its own)."""
+    return next(k for k, r in enumerate(RULES) if r["when"] == when)
 
 
 def write(tmp_path: Path, text: str) -> Path:
@@ -46,7 +53,8 @@ def test_undefined_name_in_condition(tmp_path):
     text = DEFAULT.replace("when: near and threat_ahead_same_route", "when: near and threat_ahead_same_rout")
     p = write(tmp_path, text)
     msg = error_of(p)
-    assert msg.startswith(f"{p}:{line_of(text, 'when: near and threat_ahead_same_rout')}: rules[4].when: undefined name")
+    k = rule_with("near and threat_ahead_same_route")
+    assert msg.startswith(f"{p}:{line_of(text, 'when: near and threat_ahead_same_rout')}: rules[{k}].when: undefined name")
     assert "'threat_ahead_same_rout'" in msg
 
 
@@ -62,7 +70,8 @@ def test_unsafe_or_untyped_condition_rejected(tmp_path, cond, why):
     p = write(tmp_path, text)
     msg = error_of(p)
     needle = 'when: "' + cond
-    assert msg.startswith(f"{p}:{line_of(text, needle)}: rules[9].when: ") and why in msg
+    k = rule_with("not near and threat_ahead")
+    assert msg.startswith(f"{p}:{line_of(text, needle)}: rules[{k}].when: ") and why in msg
 
 
 def test_non_numeric_parameter(tmp_path):
@@ -85,7 +94,9 @@ def test_duplicate_rule_id(tmp_path):
     text = DEFAULT.replace("- id: near_collision_slower", "- id: near_collision_faster")
     p = write(tmp_path, text)
     n = [k for k, line in enumerate(text.splitlines(), 1) if "id: near_collision_faster" in line][1]
-    assert error_of(p) == f"{p}:{n}: rules[1].id: duplicate rule id 'near_collision_faster'"
+    k = RULE_IDS.index("near_collision_slower")  # the second of the two ids now equal
+    assert k > RULE_IDS.index("near_collision_faster")
+    assert error_of(p) == f"{p}:{n}: rules[{k}].id: duplicate rule id 'near_collision_faster'"
 
 
 def test_action_not_in_action_set(tmp_path):

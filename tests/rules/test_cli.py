@@ -30,8 +30,9 @@ def test_check_ok_and_finding_exit_codes(tmp_path, default_spec):
 
 
 def test_test_runs_examples(default_spec):
+    n = len(load_engine(default_spec).compiled.examples)
     r = runner.invoke(app, ["rules", "test", str(default_spec)])
-    assert r.exit_code == 0 and "8 passed, 0 failed" in r.output
+    assert r.exit_code == 0 and f"\n{n} passed, 0 failed" in r.output and r.output.count("PASS  ") == n
 
 
 def test_test_fails_on_a_wrong_expectation(tmp_path, default_spec):
@@ -75,8 +76,9 @@ def test_decide_reports_bad_input_line(tmp_path, default_spec):
 
 
 def test_explain_and_schema(tmp_path, default_spec):
-    obs, _ = observations_file(tmp_path, default_spec)
-    r = runner.invoke(app, ["rules", "explain", str(default_spec), "-i", str(obs), "--index", "7"])
+    obs, engine = observations_file(tmp_path, default_spec)
+    index = next(k for k, (ex, _) in enumerate(engine.compiled.examples) if ex.rule == "speed_limit")
+    r = runner.invoke(app, ["rules", "explain", str(default_spec), "-i", str(obs), "--index", str(index)])
     assert r.exit_code == 0
     assert "-> [x] near_clear" in r.output and "overridden by speed_limit to hold" in r.output
     schema = json.loads(runner.invoke(app, ["rules", "schema"]).output)

@@ -236,7 +236,9 @@ def test_seeds_change_the_coin_like_native(request):
     compiled = load_rulespec(path)
     obs = Observation.model_validate({
         "ownship": {**compiled.spec.examples.defaults["ownship"], "dist_to_next_wpt_m": 100.0},
-        "intruders": [{**compiled.spec.examples.defaults["intruder"], "distance_m": 100.0, "speed_mps": 30.0}]})
+        # the tie-break's pair: inside the collision distance, on another route, at equal speeds
+        "intruders": [{**compiled.spec.examples.defaults["intruder"], "distance_m": 100.0, "speed_mps": 30.0,
+                       "same_route": False, "route_id": "R2"}]})
     got = set()
     for seed in range(8):
         with DurableEngine(compiled, seed) as d:
@@ -302,15 +304,18 @@ def test_one_pri_per_rule_and_a_second_stage(shipped):
     assert rules["r0"]["all"][0]["m"]["$and"][0] == {"_stage": 1}
     assert rules["o0"]["all"][0]["m"]["$and"][0] == {"_stage": 2} and rules["o_none"]["pri"] == 2
     # the parameters are constants of the durable ruleset, so --set reaches durable itself
-    assert '{"$lte": {"ownship_dist_to_next_wpt_m": 400.0}}' in _dump(rules["r0"])
+    near = durable.rule_ids.index("near_clear")
+    assert '{"$lte": {"ownship_dist_to_next_wpt_m": 400.0}}' in _dump(rules[f"r{near}"])
     assert durable.precomputed == ["coin(ownship.id, intruders[0].id)"]
 
 
 def test_parameters_overrides_reach_the_ruleset(request):
     path = request.config.rootpath / "rulespecs" / "deconfliction.yaml"
     with load_engine(path, {"safe_distance_m": 800}, engine="durable") as d:
-        assert '{"$lte": {"ownship_dist_to_next_wpt_m": 800.0}}' in _dump(d.definition["r0"])
-        obs = load_engine(path).compiled.examples[2][1]  # intruder ahead at 300 m, 2000 m out
+        near = d.rule_ids.index("near_clear")
+        assert '{"$lte": {"ownship_dist_to_next_wpt_m": 800.0}}' in _dump(d.definition[f"r{near}"])
+        # an intruder ahead at 300 m; 700 m out, the ownship is near only with the wider safe distance
+        obs = next(o for ex, o in load_engine(path).compiled.examples if ex.rule == "far_threat_ahead")
         obs.ownship.dist_to_next_wpt_m = 700.0
         assert d.decide(obs) == load_engine(path, {"safe_distance_m": 800}).decide(obs)
 

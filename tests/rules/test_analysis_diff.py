@@ -64,16 +64,23 @@ def test_a_changed_threshold_is_found_and_named(tmp_path, default_spec):
 
 
 def test_a_reordered_rule_is_found(tmp_path, default_spec):
+    """The collision tie-break moved to the head of the near set wins over the traffic-ahead
+    rules where both hold (a tie-break pair with a second drone ahead within the safe distance)."""
+    ids = [r["id"] for r in yaml.safe_load(default_spec.read_text())["rules"]]
+    head = ids.index("near_threat_ahead_same_route")
+
     def move(doc):
         rules = doc["rules"]
-        same_route = next(r for r in rules if r["id"] == "near_threat_ahead_same_route")
-        rules.remove(same_route)
-        rules.insert(0, same_route)
+        faster = next(r for r in rules if r["id"] == "near_collision_faster")
+        rules.remove(faster)
+        rules.insert(head, faster)
     new = variant(tmp_path, default_spec, "reordered", move)
     report = diff(load_engine(default_spec), load_engine(new))
     assert_witnesses(report, default_spec, new)
-    assert {d.new_rule for d in report.differences} == {"near_threat_ahead_same_route"}
-    assert ("rule", "near_threat_ahead_same_route (position)", "5", "1") in \
+    assert {d.new_rule for d in report.differences} == {"near_collision_faster"}
+    assert {d.old_rule for d in report.differences} <= {"near_threat_ahead_same_route", "near_threat_ahead_other_route"}
+    assert ("decelerate", "accelerate") in {(d.old_action, d.new_action) for d in report.differences}
+    assert ("rule", "near_collision_faster (position)", str(ids.index("near_collision_faster") + 1), str(head + 1)) in \
         [(c.kind, c.name, c.old, c.new) for c in report.changes]
     r = runner.invoke(app, ["rules", "diff", str(default_spec), str(new), "--format", "csv"])
     rows = list(csv.DictReader(io.StringIO(r.output)))
@@ -97,10 +104,10 @@ def test_different_action_sets_are_diffed_over_the_union(tmp_path, default_spec)
 
 
 def test_a_gap_is_a_difference(tmp_path, default_spec):
-    def drop_last(doc):  # far_threat_behind, and its example
-        doc["rules"].pop()
+    def drop_threat_behind(doc):  # the rule, and its example
+        doc["rules"] = [r for r in doc["rules"] if r["id"] != "far_threat_behind"]
         doc["examples"]["cases"] = [c for c in doc["examples"]["cases"] if c.get("rule") != "far_threat_behind"]
-    new = variant(tmp_path, default_spec, "gap", drop_last)
+    new = variant(tmp_path, default_spec, "gap", drop_threat_behind)
     report = diff(load_engine(default_spec), load_engine(new))
     # accelerate, or hold where the speed limit overrides it
     assert {(d.old_action, d.new_action) for d in report.differences} == {("accelerate", NONE), ("hold", NONE)}

@@ -363,12 +363,20 @@ class Analyzer(Session):
     # -- table -------------------------------------------------------------------------
     def table(self, max_cells: int = MAX_CELLS) -> Table:
         """Every satisfiable atom assignment with a witness decided by the engine, and the proof
-        that no other assignment is possible; NotProved when a bound stops it first."""
+        that no other assignment is possible; NotProved when a bound stops it first.
+
+        Each atom's state is named by two fresh booleans (it holds; it is missing), so that a
+        cell already seen is blocked by one clause over them: the solver keeps what it learnt
+        from one check to the next, and a clause costs it no new arithmetic."""
         start = time.monotonic()
         s = self.problem.solver
         cells: list[Cell] = []
         s.push()
         try:
+            true, missing = self._state_names()
+            # a cell's negation, per atom state (true, false, missing): its clause's literal
+            block = [(z3.Not(t), z3.Or(t, m), z3.Not(m)) for t, m in zip(true, missing)]
+            pick = {True: 0, False: 1, None: 2}
             while True:
                 if len(cells) >= max_cells:
                     raise NotProved(f"more than {max_cells} cells")
@@ -377,16 +385,24 @@ class Analyzer(Session):
                     break
                 if out.status == "unknown":
                     raise NotProved(f"after {len(cells)} cells: {out.reason}")
-                term = self.cell_term(self.spec.read(out.model).truth)
-                obs, (reading,) = self.witness([term], out.model, minimise=False)
+                obs, (reading,) = self.witness([], out.model, minimise=False)
                 cells.append(self._cell(obs, reading))
-                s.add(z3.Not(term))
+                s.add(z3.Or([lits[pick[t]] for lits, t in zip(block, reading.truth)] + [z3.BoolVal(False)]))
         finally:
             s.pop()
         order = {True: 0, False: 1, None: 2}
         cells.sort(key=lambda c: (self.rule_ids.index(c.rule_id) if c.rule_id else -1, c.override_id or "",
                                   tuple(order[t] for t in c.truth)))
         return Table(self.atoms, cells, time.monotonic() - start)
+
+    def _state_names(self) -> tuple[list[z3.BoolRef], list[z3.BoolRef]]:
+        """Per atom, a boolean equal to "it holds" and one equal to "it is missing", defined in
+        the solver's current scope."""
+        true = [z3.Bool(f"table.P{k + 1}") for k in range(len(self.atoms))]
+        missing = [z3.Bool(f"table.P{k + 1} missing") for k in range(len(self.atoms))]
+        for v, t, m in zip(self.spec.atom_vals, true, missing):
+            self.problem.solver.add(t == v.holds, m == z3.Not(v.known))
+        return true, missing
 
     def _cell(self, obs, reading: Reading) -> Cell:
         rid = reading.rule_id

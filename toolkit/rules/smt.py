@@ -402,6 +402,30 @@ def py_number(v: z3.ExprRef) -> float:
     return float(Fraction(v.numerator_as_long(), v.denominator_as_long()))
 
 
+class Reader:
+    """Reads variables' (and terms') values from models through z3's C API, a few calls per variable: a table
+    reads thousands of models, and `model.eval` per field, with the Python wrappers around each
+    value, was most of its time. A variable the model leaves out is unconstrained, and reads as
+    `model_completion` completes it (0, false)."""
+
+    def __init__(self, variables: list[z3.ExprRef]):
+        self.decls = {v.get_id(): (v.decl().ast, z3.is_bool(v)) for v in variables}
+
+    def __call__(self, model: z3.ModelRef, v: z3.ExprRef) -> Fraction | bool:
+        if v.get_id() not in self.decls:  # a constant or a compound term: through the wrappers
+            x = model.eval(v, model_completion=True)
+            return z3.is_true(x) if z3.is_bool(x) else Fraction(py_number(x))
+        ctx, (decl, boolean) = model.ctx.ref(), self.decls[v.get_id()]
+        val = z3.Z3_model_get_const_interp(ctx, model.model, decl)
+        if not val:
+            return False if boolean else Fraction(0)
+        if boolean:
+            return z3.Z3_get_bool_value(ctx, val) == z3.Z3_L_TRUE
+        if z3.Z3_is_numeral_ast(ctx, val):
+            return Fraction(z3.Z3_get_numeral_string(ctx, val))
+        return Fraction(py_number(model.eval(v, model_completion=True)))  # an algebraic number (non-linear)
+
+
 def default_observation(spec) -> dict[str, Any]:
     """The realistic observation witnesses are shown against: examples.defaults over BASE_*,
     with two intruders (the second behind the first, with its own id)."""
@@ -452,6 +476,8 @@ class Witnesses:
         self.coins = [(a, b, problem.coin(a, b), [keys.get(t.get_id()) for t in (a, b)])
                       for a, b in sorted(problem.coin_pairs, key=lambda ab: (ab[0].get_id(), ab[1].get_id()))]
         self.texts = {code: text for text, code in problem.domain.codes.items()}
+        d = problem.domain
+        self.value = Reader([d.count, *d.vars.values(), *d.nulls.values()])
 
     def build(self, query: list[z3.BoolRef], model: z3.ModelRef, minimise: bool = True) -> dict[str, Any]:
         """The witness of a model of `query`; the model it was read from is `self.model`."""
@@ -465,17 +491,16 @@ class Witnesses:
 
     def observation(self, model: z3.ModelRef) -> dict[str, Any]:
         d = self.problem.domain
-        ev = lambda t: model.eval(t, model_completion=True)  # noqa: E731
-        n = ev(d.count).as_long()
+        n = int(self.value(model, d.count))
         live = [(k, v) for k, v in sorted(d.vars.items(), key=_order) if k[0] is None or k[0] < n]
         names = self._names(model, live)
         obs = {"ownship": dict(self.base["ownship"]), "intruders": [dict(i) for i in self.base["intruders"][:n]]}
         for (slot, name), v in live:
-            x, typ = ev(v), _type(slot, name)
-            value = z3.is_true(x) if typ == BOOL else py_number(x) if typ == NUM else names[x.as_long()]
-            (obs["ownship"] if slot is None else obs["intruders"][slot])[name] = value
+            x, typ = self.value(model, v), _type(slot, name)
+            (obs["ownship"] if slot is None else obs["intruders"][slot])[name] = \
+                x if typ == BOOL else float(x) if typ == NUM else names[int(x)]
         for (slot, name), flag in d.nulls.items():
-            if slot < n and z3.is_true(ev(flag)):
+            if slot < n and self.value(model, flag):
                 obs["intruders"][slot][name] = None
         return obs
 
@@ -486,13 +511,13 @@ class Witnesses:
         d, ev = self.problem.domain, (lambda t: model.eval(t, model_completion=True))
         names = {code: text for text, code in d.codes.items()}
         used = set(d.codes)
-        n = ev(d.count).as_long()
-        required = {(ev(a).as_long(), ev(b).as_long()): z3.is_true(ev(c))
+        n = int(self.value(model, d.count))
+        required = {(int(self.value(model, a)), int(self.value(model, b))): z3.is_true(ev(c))
                     for a, b, c, fields in self.coins if self._present(fields, n)}
         for (slot, name), v in live:
             if _type(slot, name) != STR:
                 continue
-            code = ev(v).as_long()
+            code = int(self.value(model, v))
             if code in names:
                 continue
             default = str(_default_of(self.base, slot, name))

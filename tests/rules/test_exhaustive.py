@@ -19,38 +19,51 @@ from toolkit.rules.codegen import coin_value
 from toolkit.spec.observation import Observation
 
 GOLDEN = Path(__file__).parent / "golden" / "deconfliction_table.csv"
-SAFE, COLLISION, DT = 400.0, 150.0, 5.0
+SPEC = Path(__file__).resolve().parents[2] / "rulespecs" / "deconfliction.yaml"
+# the thresholds are the spec's values; the logic below is written from Appendix A
+PARAMETERS = load_engine(SPEC).parameters
+SAFE, COLLISION, DT = (PARAMETERS[k] for k in ("safe_distance_m", "collision_distance_m", "decision_interval_s"))
 
 
 def reference(obs: Observation, seed: int = 0) -> tuple[str, str]:
-    """Appendix A as the issue states it: (action before override, rule id)."""
+    """Appendix A as the shipped spec states it: (action before override, rule id).
+
+    Far from the waypoint (d_wp > d_safe): no intruder within d_safe, accelerate below the
+    desired speed, else hold; an intruder within d_safe ahead, decelerate; only behind,
+    accelerate. Near it, in the appendix's order: an intruder ahead within d_safe on the same
+    route, decelerate; one on another route, decelerate, except the tie-break's partner inside
+    the collision distance; the tie-break pair (the closest intruder, on another route, within
+    the collision distance): the faster accelerates, the slower decelerates, equal speeds
+    draw the pair's coin; no intruder ahead within d_safe, accelerate."""
     o, intr = obs.ownship, obs.intruders
-    near = o.dist_to_next_wpt_m <= SAFE
     threats = [i for i in intr if i.distance_m <= SAFE]
     ahead = [i for i in threats if i.ahead]
-    if near:
-        if intr and intr[0].distance_m <= COLLISION:
-            c = intr[0]
-            if o.speed_mps > c.speed_mps:
-                return "accelerate", "near_collision_faster"
-            if o.speed_mps < c.speed_mps:
-                return "decelerate", "near_collision_slower"
-            if coin_value(seed, o.id, c.id):
-                return "accelerate", "near_collision_tie_go"
-            return "decelerate", "near_collision_tie_yield"
-        if any(i.same_route for i in ahead):
-            return "decelerate", "near_threat_ahead_same_route"
+    if o.dist_to_next_wpt_m > SAFE:
+        if not threats:
+            return ("accelerate", "far_clear_slow") if o.speed_mps < o.desired_speed_mps else ("hold", "far_clear_cruise")
         if ahead:
-            return "decelerate", "near_threat_ahead_other_route"
-        return "accelerate", "near_clear"
-    if not threats:
-        return ("accelerate", "far_clear_slow") if o.speed_mps < o.desired_speed_mps else ("hold", "far_clear_cruise")
-    if ahead:
-        return "decelerate", "far_threat_ahead"
-    return "accelerate", "far_threat_behind"
+            return "decelerate", "far_threat_ahead"
+        return "accelerate", "far_threat_behind"
+    pair = intr[0] if intr and intr[0].distance_m <= COLLISION and not intr[0].same_route else None
+    if any(i.same_route for i in ahead):
+        return "decelerate", "near_threat_ahead_same_route"
+    if any(not (pair is not None and i.distance_m <= COLLISION) for i in ahead):  # all on other routes here
+        return "decelerate", "near_threat_ahead_other_route"
+    if pair is not None:
+        if o.speed_mps > pair.speed_mps:
+            return "accelerate", "near_collision_faster"
+        if o.speed_mps < pair.speed_mps:
+            return "decelerate", "near_collision_slower"
+        if coin_value(seed, o.id, pair.id):
+            return "accelerate", "near_collision_tie_go"
+        return "decelerate", "near_collision_tie_yield"
+    assert not ahead  # every intruder ahead within d_safe was taken above
+    return "accelerate", "near_clear"
 
 
 def with_limit(obs: Observation, action: str) -> str:
+    """Appendix A's speed constraint: an action that would leave [v_min, v_max] within one
+    decision interval becomes hold."""
     o = obs.ownship
     if action == "accelerate" and o.speed_mps + o.accel_mps2 * DT > o.max_speed_mps:
         return "hold"
@@ -60,9 +73,9 @@ def with_limit(obs: Observation, action: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def shipped(default_spec_path=Path(__file__).resolve().parents[2] / "rulespecs" / "deconfliction.yaml"):
-    engine = load_engine(default_spec_path)
-    return engine, table(engine), default_spec_path
+def shipped():
+    engine = load_engine(SPEC)
+    return engine, table(engine), SPEC
 
 
 def test_spec_is_complete_and_every_rule_reachable(shipped):

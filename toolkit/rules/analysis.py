@@ -387,7 +387,7 @@ class Analyzer(Session):
                     raise NotProved(f"after {len(cells)} cells: {out.reason}")
                 obs, (reading,) = self.witness([], out.model, minimise=False)
                 cells.append(self._cell(obs, reading))
-                s.add(z3.Or([lits[pick[t]] for lits, t in zip(block, reading.truth)] + [z3.BoolVal(False)]))
+                s.add(clause([lits[pick[t]] for lits, t in zip(block, reading.truth)]))
         finally:
             s.pop()
         order = {True: 0, False: 1, None: 2}
@@ -408,6 +408,16 @@ class Analyzer(Session):
         rid = reading.rule_id
         return Cell(reading.truth, obs, reading.hits, rid, self.spec.actions[rid] if rid else None,
                     reading.override_id, reading.action)
+
+
+def clause(literals: list[z3.BoolRef]) -> z3.BoolRef:
+    """The disjunction of `literals`, built by one C call: `z3.Or` coerces and sort-checks every
+    operand in Python, which dominated a table's blocking clauses."""
+    if not literals:  # a spec without atoms: its one cell, blocked
+        return z3.BoolVal(False)
+    ctx = literals[0].ctx
+    array = (z3.Ast * len(literals))(*(x.as_ast() for x in literals))
+    return z3.BoolRef(z3.Z3_mk_or(ctx.ref(), len(literals), array), ctx)
 
 
 def _raise(exc: Exception):

@@ -412,10 +412,11 @@ class Reader:
         self.decls = {v.get_id(): (v.decl().ast, z3.is_bool(v)) for v in variables}
 
     def __call__(self, model: z3.ModelRef, v: z3.ExprRef) -> Fraction | bool:
-        if v.get_id() not in self.decls:  # a constant or a compound term: through the wrappers
+        known = self.decls.get(v.get_id())
+        if known is None:  # a constant or a compound term: through the wrappers
             x = model.eval(v, model_completion=True)
             return z3.is_true(x) if z3.is_bool(x) else Fraction(py_number(x))
-        ctx, (decl, boolean) = model.ctx.ref(), self.decls[v.get_id()]
+        ctx, (decl, boolean) = model.ctx.ref(), known
         val = z3.Z3_model_get_const_interp(ctx, model.model, decl)
         if not val:
             return False if boolean else Fraction(0)

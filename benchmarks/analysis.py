@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sampling_closure  # noqa: E402  (the old algorithm, the baseline)
 
 from toolkit.rules import load_engine  # noqa: E402
-from toolkit.rules.analysis import check  # noqa: E402
+from toolkit.rules.analysis import check, table  # noqa: E402
 
 SPEC = ROOT / "rulespecs" / "deconfliction.yaml"
 
@@ -143,6 +143,9 @@ def main(argv=None) -> None:
     report, t_shipped = timed(lambda: check(engine), repeat=3)
     assert report.exit_code == 0, report.findings
     _, t_shipped_old = timed(lambda: sampling_closure.analyse(engine, args.samples))
+    cpu = time.process_time()
+    cells, t_table = timed(lambda: table(engine).cells)
+    cpu = time.process_time() - cpu
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         big = load_engine(write(folder, "thirty", thirty_rules()))
@@ -153,7 +156,9 @@ def main(argv=None) -> None:
                   f"| shipped deconfliction.yaml | {len(engine.rule_ids)} | {report.queries} | {t_shipped:.2f} | <= 5 "
                   f"| {t_shipped_old:.2f} |",
                   f"| generated 30-rule | {len(big.rule_ids)} | {big_report.queries} | {t_big:.2f} | <= 30 "
-                  f"| {t_big_old:.2f} |", ""]
+                  f"| {t_big_old:.2f} |", "",
+                  f"`rules table` on the shipped spec: {len(cells)} cells, proved, in {t_table:.2f} s "
+                  f"({cpu:.2f} s CPU)", ""]
 
         rng = random.Random(args.seed)
         rows = []

@@ -15,12 +15,17 @@
 # `toolkit describe --list` prints every bin; `toolkit describe NAME VALUE` one lookup.
 #
 # A descriptor:
-#   quantity  what the templates pass to `describe` (documentation; templates/user.j2 computes it)
+#   quantity  what the templates pass to `describe`, in the rule condition language over
+#             `ownship`, one `intruder` and the rule parameters; `toolkit prompts check` checks
+#             that the templates pass exactly this and proves the prompt determines the label
 #   unit      the quantity's unit
 #   closed    which bin an edge value falls in: right = (lo, hi], left = [lo, hi)
-#   edges     strictly increasing: a number, a rule parameter name, or `k * name`
+#   edges     strictly increasing: numbers or number expressions over the rule parameters
+#             in the condition language (`safe_distance_m`, `2 * safe_distance_m`,
+#             `ttc_horizon_decisions * decision_interval_s`)
 #   labels    one per bin (len(edges) + 1), lowest bin first, all distinct
-#   points    optional {value: label}: exact values that get their own word, before the bins
+#   points    optional {value: label}: exact values (numbers or parameter expressions) that
+#             get their own word, before the bins
 #   missing   optional label for a missing value (null); without it a null is an error
 # Override from the command line: --set intruder_distance.edges[1]=300,
 # --set intruder_distance.edges='[150, 300, 800]', --set time_to_collision.missing=never.

@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 
 from tests.prompts.conftest import DESCRIPTORS, RULES, line_of
 from toolkit.spec.descriptors import (Descriptor, DescriptorError, load_descriptors, split_overrides)
+from toolkit.spec.expr import Scope, parse
 from toolkit.spec.rules import load_rulespec
 from toolkit.spec.source import SpecError, read_yaml
 
@@ -47,7 +48,8 @@ def test_every_value_of_the_shipped_descriptors_falls_in_exactly_one_bin(descrip
        closed=st.sampled_from(["left", "right"]), data=st.data())
 def test_any_increasing_edges_partition_the_line(edges, closed, data):
     d = Descriptor("x", "x", "m", closed, tuple(edges), tuple(map(str, edges)),
-                   tuple(f"bin {k}" for k in range(len(edges) + 1)), (), None)
+                   tuple(f"bin {k}" for k in range(len(edges) + 1)), (), None,
+                   parse("ownship.speed_mps", Scope({})), {})
     check_one_word(d, data.draw(near_edges(d)))
 
 
@@ -149,9 +151,17 @@ LABELS = "labels: [critical, unsafe, safe, very safe]"
     (LABELS, "labels: [critical, unsafe, safe]", "labels: [critical, unsafe, safe]",
      "descriptors.intruder_distance.labels", "3 labels for 3 edges; need 4, one per bin"),
     (INTRUDER, "edges: [collision_distance_m, saf_distance_m, 2 * safe_distance_m]", "saf_distance_m,",
-     "descriptors.intruder_distance.edges[1]", "unknown parameter 'saf_distance_m'; the rule spec declares"),
-    (INTRUDER, "edges: [collision_distance_m, safe_distance_m * 2, 800]", "safe_distance_m * 2",
-     "descriptors.intruder_distance.edges[1]", "an edge is a number, a rule parameter or `k * parameter`"),
+     "descriptors.intruder_distance.edges[1]", "undefined name (not a parameter, feature or observation field): "
+     "'saf_distance_m'; an edge or point names only rule parameters: collision_distance_m, decision_interval_s"),
+    (INTRUDER, "edges: [collision_distance_m, ownship.speed_mps, 800]", "ownship.speed_mps,",
+     "descriptors.intruder_distance.edges[1]", "an edge or point is a number expression over rule parameters, "
+     "not over the observation"),
+    (INTRUDER, "edges: [collision_distance_m, safe_distance_m +, 800]", "safe_distance_m +,",
+     "descriptors.intruder_distance.edges[1]", "syntax error"),
+    ("quantity: intruder.distance_m", "quantity: intruder.distanc_m", "quantity: intruder.distanc_m",
+     "descriptors.intruder_distance.quantity", "an intruder has no field 'distanc_m'"),
+    ("quantity: intruder.distance_m", "quantity: intruders[0].distance_m", "quantity: intruders[0]",
+     "descriptors.intruder_distance.quantity", "a quantity describes the ownship and one `intruder`"),
     ("    quantity: intruder.distance_m\n    unit: m\n", "    quantity: intruder.distance_m\n",
      "  intruder_distance:", "descriptors.intruder_distance.unit", "Field required"),
     ("    closed: right                      # `threat`", "    closed: both # `threat`", "closed: both",

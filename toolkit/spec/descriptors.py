@@ -1,31 +1,38 @@
 """Qualitative descriptors (rulespecs/descriptors.yaml): thresholds that turn numbers into words.
 
 The prompts show words, not numbers, so a model can follow the rules only as far as the
-words carry the rules' thresholds. Edges may therefore name rule parameters (`safe_distance_m`,
-`2 * safe_distance_m`) and move with them, and loading checks everything that would make a
-value's word ambiguous or undefined, naming the file, line and field. Finite, strictly
-increasing edges with a declared closure give every number exactly one bin (+-inf fall in
-the outer ones); a NaN is an error, and a null gets the `missing` word or is an error.
+words carry the rules' thresholds. A descriptor is therefore written in the rule condition
+language itself (toolkit.spec.expr: the same parser, typed checks and three-valued missing
+values, compiled by toolkit.rules.codegen): its `quantity` is a number expression over
+`ownship`, one `intruder` and the rule parameters, and each edge and point is a number
+expression over the parameters alone (`safe_distance_m`, `ttc_horizon_decisions *
+decision_interval_s`), so edges move with the parameters and `toolkit prompts check` can
+reason about the very quantity a template describes. Loading checks everything that would
+make a value's word ambiguous or undefined, naming the file, line and field. Finite,
+strictly increasing edges with a declared closure give every number exactly one bin (+-inf
+fall in the outer ones); a NaN is an error, and a null gets the `missing` word or is an error.
 """
 
 from __future__ import annotations
 
+import ast
 import bisect
 import json
 import math
 import numbers
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from toolkit.files import sha256_text
+from toolkit.rules.codegen import compile_scalar, scalar_inputs
+from toolkit.spec.expr import INTRUDER, NUM, Expr, ExprError, Scope, parse
 from toolkit.spec.source import Source, read_yaml, set_overrides, validate
 
 Label = Annotated[str, Field(min_length=1)]
-EDGE = re.compile(r"(?:(?P<k>[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*\*\s*)?(?P<name>[A-Za-z_]\w*)")
 NAME = re.compile(r"[A-Za-z_]\w*")
 
 
@@ -42,14 +49,17 @@ class _Strict(BaseModel):
 
 
 class DescriptorSpec(_Strict):
-    quantity: str = Field(min_length=1, description="what the templates pass, e.g. intruder.distance_m")
+    quantity: str = Field(min_length=1, description="what the templates pass, in the condition language, "
+                                                    "e.g. intruder.speed_mps - ownship.speed_mps")
     unit: str = Field(min_length=1)
     closed: Literal["left", "right"] = Field(description="right: bins (lo, hi]; left: bins [lo, hi)")
     edges: list[Edge | str] = Field(min_length=1, max_length=64,
-                                    description="finite numbers within +-1e9, or rule parameters")
+                                    description="finite numbers within +-1e9, or number expressions over "
+                                                "the rule parameters")
     labels: list[Label] = Field(max_length=65)
-    points: dict[Edge, Label] = Field(default_factory=dict, max_length=64,
-                                      description="exact values with their own word")
+    points: dict[Edge | str, Label] = Field(default_factory=dict, max_length=64,
+                                            description="exact values (numbers or parameter expressions) "
+                                                        "with their own word")
     missing: Label | None = Field(None, description="the word for a null value")
     description: str = ""
 
@@ -79,6 +89,21 @@ class Descriptor:
     labels: tuple[str, ...]
     points: tuple[tuple[float, str], ...]
     missing: str | None
+    expr: Expr = field(compare=False, repr=False)                 # the quantity about intruders[QUANTITY_SLOT]
+    parameters: dict[str, float] = field(compare=False, repr=False)
+
+    def __post_init__(self):
+        fn = compile_scalar({self.name: self.expr}, Scope(self.parameters), 0)[self.name]
+        object.__setattr__(self, "_fn", fn)
+
+    def quantity_of(self, observation, slot: int | None = None) -> float | None:
+        """The quantity on an observation (a dict or Observation), about intruder `slot`; None
+        when missing (an absent intruder, a null field), as the rule engine computes it."""
+        own, intruders = scalar_inputs(observation)
+        if slot is not None:
+            intruders = (intruders[slot],) + intruders[1:]  # QUANTITY_SLOT is 0
+        x = self._fn(own, intruders, self.parameters, {}, {})
+        return None if x != x else x
 
     def _check(self, value: Any) -> None:
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -156,26 +181,63 @@ class DescriptorSet:
         return self[name].label(value)
 
 
-def _resolve(source: Source, loc: tuple, edge: float | str, parameters: dict[str, float]) -> float:
-    if not isinstance(edge, str):
-        if not math.isfinite(edge):
-            raise source.error(loc, f"an edge must be finite, got {edge!r}")
-        return float(edge)
-    m = EDGE.fullmatch(edge.strip())
-    if not m:
-        raise source.error(loc, f"an edge is a number, a rule parameter or `k * parameter`, got {edge!r}")
-    if m["name"] not in parameters:
-        raise source.error(loc, f"unknown parameter {m['name']!r}; the rule spec declares "
-                                f"{', '.join(sorted(parameters)) or 'none'}")
-    value = float(m["k"] or 1) * parameters[m["name"]]
-    if not abs(value) <= EDGE_BOUND:
-        raise source.error(loc, f"{edge} = {value:g} is outside +-{EDGE_BOUND:g}")
-    return value
+QUANTITY_SLOT = 0  # `intruder` in a quantity is compiled as intruders[0], with the described intruder there
 
 
-def _key(point: float) -> float | int:
+class _Intruder(ast.NodeTransformer):
+    """`intruder.x` -> `intruders[slot].x`: a quantity over one intruder as a rule expression."""
+
+    def __init__(self, slot: int):
+        self.slot = slot
+
+    def visit_Name(self, node: ast.Name) -> ast.AST:
+        if node.id != "intruder":
+            return node
+        return ast.Subscript(ast.Name("intruders", ast.Load()), ast.Constant(self.slot), ast.Load())
+
+
+def quantity_text(text: str, slot: int) -> str:
+    """A quantity as a rule expression about intruder `slot` (`intruder` becomes `intruders[slot]`)."""
+    return ast.unparse(_Intruder(slot).visit(ast.parse(text, mode="eval")).body)
+
+
+def _expression(source: Source, loc: tuple, text: str, scope: Scope) -> Expr:
+    try:
+        return parse(text, scope, NUM)
+    except ExprError as exc:
+        raise source.error(loc, str(exc)) from None
+
+
+def _constant(source: Source, loc: tuple, value: float | str, parameters: dict[str, float]) -> float:
+    """An edge or point: a finite number, or a number expression over the rule parameters,
+    evaluated by the rule engine's compiled code."""
+    if not isinstance(value, str):
+        if not math.isfinite(value):
+            raise source.error(loc, f"must be finite, got {value!r}")
+        return float(value)
+    scope = Scope(parameters)
+    try:
+        e = parse(value, scope, NUM)
+    except ExprError as exc:
+        message = str(exc)
+        if "undefined name" in message:
+            message = f"{message}; an edge or point names only rule parameters: " \
+                      f"{', '.join(sorted(parameters)) or 'none'}"
+        raise source.error(loc, message) from None
+    if any(isinstance(n, (ast.Attribute, ast.Subscript, ast.Call)) for n in ast.walk(e.tree)):
+        raise source.error(loc, f"an edge or point is a number expression over rule parameters, "
+                                f"not over the observation: {value!r}")
+    x = compile_scalar({"edge": e}, scope, 0)["edge"]({}, (), parameters, {}, {})
+    if not (isinstance(x, (int, float)) and math.isfinite(x)):
+        raise source.error(loc, f"{value!r} is not a finite number (it evaluates to {x!r})")
+    if not abs(x) <= EDGE_BOUND:
+        raise source.error(loc, f"{value} = {x:g} is outside +-{EDGE_BOUND:g}")
+    return float(x)
+
+
+def _key(point: float | str) -> float | int | str:
     """A point's YAML key as written (0, not 0.0), for its line and field name."""
-    return int(point) if point.is_integer() else point
+    return int(point) if isinstance(point, float) and point.is_integer() else point
 
 
 def _written(edge: float | str, value: float) -> str:
@@ -186,7 +248,8 @@ def _compile(source: Source, name: str, spec: DescriptorSpec, parameters: dict[s
     loc = ("descriptors", name)
     if not NAME.fullmatch(name):
         raise source.error(loc, "a descriptor name must be an identifier (templates call it by name)")
-    edges = [_resolve(source, loc + ("edges", k), e, parameters) for k, e in enumerate(spec.edges)]
+    quantity = _quantity(source, loc + ("quantity",), spec.quantity, parameters)
+    edges = [_constant(source, loc + ("edges", k), e, parameters) for k, e in enumerate(spec.edges)]
     for k in range(1, len(edges)):
         if edges[k] <= edges[k - 1]:
             raise source.error(loc + ("edges", k), "edges must be strictly increasing: "
@@ -203,12 +266,24 @@ def _compile(source: Source, name: str, spec: DescriptorSpec, parameters: dict[s
         if word in seen:
             raise source.error(where, f"duplicate label {word!r}: two bins would read the same")
         seen.add(word)
-    for p in spec.points:
-        if not math.isfinite(p):
-            raise source.error(loc + ("points", _key(p)), f"a point must be finite, got {p!r}")
+    points: dict[float, str] = {}
+    for p, word in spec.points.items():
+        x = _constant(source, loc + ("points", _key(p)), p, parameters)
+        if x in points:
+            raise source.error(loc + ("points", _key(p)), f"point {_written(p, x)} is given twice")
+        points[x] = word
     return Descriptor(name, spec.quantity, spec.unit, spec.closed, tuple(edges),
                       tuple(str(e) if isinstance(e, str) else _num(e) for e in spec.edges),
-                      tuple(spec.labels), tuple(sorted(spec.points.items())), spec.missing)
+                      tuple(spec.labels), tuple(sorted(points.items())), spec.missing, quantity, dict(parameters))
+
+
+def _quantity(source: Source, loc: tuple, text: str, parameters: dict[str, float]) -> Expr:
+    """The quantity checked in the condition language with `intruder` as one intruder, then
+    compiled about intruders[QUANTITY_SLOT]; it may not range over `intruders`."""
+    e = _expression(source, loc, text, Scope(parameters, extra={"intruder": INTRUDER}))
+    if any(isinstance(n, ast.Name) and n.id == "intruders" for n in ast.walk(e.tree)):
+        raise source.error(loc, "a quantity describes the ownship and one `intruder`; it cannot read `intruders`")
+    return _expression(source, loc, quantity_text(e.text, QUANTITY_SLOT), Scope(parameters))
 
 
 def split_overrides(source: Source, overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -25,6 +25,7 @@ prompt sees `ownship` and `intruders` (closest first) as well.
 
 from __future__ import annotations
 
+import contextvars
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,9 @@ from toolkit.spec.source import SpecError
 TEMPLATES = ("system.j2", "user.j2", "response.j2")
 _RENDER_ERRORS = (jinja2.TemplateError, DescriptorError, ArithmeticError, TypeError, ValueError, LookupError,
                   RecursionError, MemoryError)
+
+
+_ON_DESCRIBE: contextvars.ContextVar = contextvars.ContextVar("on_describe", default=None)
 
 
 def _prompt(system: str, user: str) -> list[dict[str, str]]:
@@ -167,7 +171,20 @@ class Renderer:
         """The descriptor word for a value: `r.describe('intruder_distance', 300) == 'unsafe'`."""
         if isinstance(value, jinja2.Undefined):
             str(value)  # a typo such as `i.distanc_m`: StrictUndefined raises "... has no attribute ..."
-        return self.descriptors.describe(name, value)
+        word = self.descriptors.describe(name, value)
+        on_describe = _ON_DESCRIBE.get()
+        if on_describe is not None:
+            on_describe(name, value)
+        return word
+
+    def traced_user_prompt(self, ownship, intruders, on_describe) -> str:
+        """The user prompt of access-tracking data (toolkit.prompts.check): the same template in the
+        same sandbox, every `describe` call also reported to `on_describe(name, value)`."""
+        token = _ON_DESCRIBE.set(on_describe)
+        try:
+            return self._render(self._user, ownship=ownship, intruders=intruders)
+        finally:
+            _ON_DESCRIBE.reset(token)
 
     def user_prompt(self, observation: Observation | dict[str, Any]) -> str:
         obs = observation if isinstance(observation, Observation) else Observation.model_validate(observation)

@@ -13,3 +13,4 @@ from toolkit.cli import simulate  # noqa: E402,F401
 from toolkit.cli import train  # noqa: E402,F401  (train, plot-training, reward)
 from toolkit.cli import evaluate  # noqa: E402,F401
 from toolkit.cli import schema  # noqa: E402,F401  (JSON Schemas of the declared files)
+from toolkit.cli import prompts  # noqa: E402,F401  (prompts check)

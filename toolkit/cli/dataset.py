@@ -37,7 +37,10 @@ def build_dataset(spec: Optional[Path] = typer.Argument(None, help="dataset spec
                                                         help="simulation processes (default: all cores)"),
                   executor: Executor = typer.Option(Executor.process, help="where episodes run"),
                   address: Optional[str] = typer.Option(None, help="Ray cluster address (with --executor ray)"),
-                  quiet: bool = typer.Option(False, help="no progress bar")):
+                  quiet: bool = typer.Option(False, help="no progress bar"),
+                  allow_undetermined: bool = typer.Option(
+                      False, help="build even when `toolkit prompts check` does not prove that the prompts "
+                                  "determine the labels (a warning instead of an error)")):
     """Simulate, label, render and write a Hugging Face dataset from a dataset spec."""
     from toolkit.dataset.build import build
 
@@ -45,7 +48,7 @@ def build_dataset(spec: Optional[Path] = typer.Argument(None, help="dataset spec
     if out is not None and out.exists() and not out.is_dir():
         raise SpecError("is a file; --out is a folder", out)
     result = build(spec, _dataset_overrides(spec, set_, param), out, workers, progress=not quiet,
-                   executor=executor.value, address=address)
+                   executor=executor.value, address=address, allow_undetermined=allow_undetermined)
     counts = ", ".join(f"{k} {v}" for k, v in result.counts.items())
     typer.echo(f"wrote {result.out}: {counts} samples ({result.simulated} episodes simulated, "
                f"{result.reused} reused) in {result.timing['total_s']:.1f} s")

@@ -1,8 +1,9 @@
 """`toolkit build-dataset`: dataset spec -> simulated, labelled, rendered Hugging Face dataset.
 
 Everything that can fail on bad input (the spec, the scenario, the rule spec and its
-static check, the descriptors, the templates, an output folder of another spec) fails
-before the first episode is simulated. Episodes go to shards/ (resumable), then the rows
+static check, the descriptors, the templates, the proof that the prompts determine the labels
+(`toolkit prompts check`; `allow_undetermined` turns a failed proof into a warning), an output
+folder of another spec) fails before the first episode is simulated. Episodes go to shards/ (resumable), then the rows
 are labelled by a fresh rule engine, rendered, split by episode and written with a card
 and a manifest of hashes.
 """
@@ -10,6 +11,7 @@ and a manifest of hashes.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +22,7 @@ from toolkit.dataset.episodes import (EpisodeTask, default_workers, episode_seed
                                       shard_path)
 from toolkit.files import sha256_file, write_json
 from toolkit.prompts import load_renderer
+from toolkit.prompts.check import check as check_prompts
 from toolkit.rules import load_engine
 from toolkit.rules.analysis import check
 from toolkit.spec.dataset import LoadedDatasetSpec, load_dataset_spec
@@ -92,26 +95,43 @@ class Plan:
         write_json(lock, self.simulation)
 
 
+def prompt_verdict(plan: Plan, allow_undetermined: bool = False) -> dict[str, Any]:
+    """`toolkit prompts check` on the plan: its verdict for the card; a build refuses a spec whose
+    prompts are not proven to determine the labels unless `allow_undetermined` (then a warning)."""
+    report = check_prompts(plan.engine, plan.renderer)
+    verdict = report.verdict()
+    if report.status != "proven":
+        what = (f"counterexample: {report.counterexample.suggestions[0]}" if report.counterexample
+                else f"undecided: {report.reason}")
+        message = (f"the prompts are not proven to determine the labels (`toolkit prompts check`: {what})")
+        if not allow_undetermined:
+            raise SpecError(message + "; --allow-undetermined builds anyway", plan.loaded.file)
+        print(f"warning: {plan.loaded.file}: {message}; building anyway (--allow-undetermined)", file=sys.stderr)
+    return verdict
+
+
 def build(spec_path, overrides: dict[str, Any] | None = None, out: str | Path | None = None,
           workers: int | None = None, progress: bool = True, executor: str = "process",
-          address: str | None = None) -> BuildResult:
+          address: str | None = None, allow_undetermined: bool = False) -> BuildResult:
     t0 = time.perf_counter()
     plan = Plan(spec_path, overrides, out, workers)
+    verdict = prompt_verdict(plan, allow_undetermined)
     plan.guard()
+    checked = time.perf_counter() - t0
     s = plan.loaded.spec
     episodes = list(range(s.episodes))
     missing = [e for e in episodes if not shard_path(plan.shards, e).exists()]
-    timing = {"check_s": time.perf_counter() - t0}
+    timing = {"check_s": checked}
     t1 = time.perf_counter()
     with _progress(progress, len(episodes), len(episodes) - len(missing)) as advance:
         run_tasks(plan.tasks(missing), plan.workers, advance, executor, address)
     timing["simulate_s"] = time.perf_counter() - t1
-    counts = assemble(plan, timing)
+    counts = assemble(plan, timing, verdict)
     timing["total_s"] = time.perf_counter() - t0
     return BuildResult(plan.out, counts, len(missing), len(episodes) - len(missing), timing)
 
 
-def assemble(plan: Plan, timing: dict[str, float]) -> dict[str, int]:
+def assemble(plan: Plan, timing: dict[str, float], prompt_check: dict[str, Any] | None = None) -> dict[str, int]:
     s = plan.loaded.spec
     t = time.perf_counter()
     raw = []
@@ -136,7 +156,8 @@ def assemble(plan: Plan, timing: dict[str, float]) -> dict[str, int]:
         "episode_splits": {str(e): name for e, name in sorted(split.items())},
         "simulation": plan.simulation, "rule_parameters": plan.engine.parameters,
         "rule_overrides": plan.rule_parameters,
-        "descriptor_overrides": s.descriptor_overrides, "files": files},
+        "descriptor_overrides": s.descriptor_overrides, "files": files,
+        **({"prompt_check": prompt_check} if prompt_check is not None else {})},
         s.output.parquet, f"toolkit build-dataset {plan.loaded.file}")
     timing["write_s"] = time.perf_counter() - t
     return {k: len(v) for k, v in by_split.items()}

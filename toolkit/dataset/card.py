@@ -26,6 +26,24 @@ def _table(header: list[str], rows: list[list[Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _prompt_check(verdict: dict[str, Any] | None) -> list[str]:
+    """The static verdict of `toolkit prompts check`, beside the measured ceiling."""
+    if verdict is None:
+        return []
+    status = {"proven": "proven: two observations that render the same prompt always get the same label",
+              "counterexample": "not determinable: two observations can share a prompt and differ in label",
+              "unknown": "undecided by the solver"}[verdict["status"]]
+    lines = [f"Static check (`toolkit prompts check`, over every observation the schema allows): {status}."]
+    coin = verdict.get("coin")
+    if coin:
+        share = "n/a" if coin["share"] is None else f"{100 * coin['share']:.1f}%"
+        lines.append(f"Designed ambiguity: rules {', '.join(coin['rules'])} draw a coin on ids the prompt does not "
+                     f"show; they decide {coin['coin_prompts']} of {coin['sampled_prompts']} sampled prompt cells "
+                     f"({share}).")
+    lines += [f"- {s}" for s in verdict.get("suggestions", [])]
+    return ["\n".join(lines) + "\n"]
+
+
 def card_text(manifest: dict[str, Any], command: str) -> str:
     stats = manifest["statistics"]
     splits = [s for s in ("train", "validation", "test") if s in stats]
@@ -53,6 +71,7 @@ def card_text(manifest: dict[str, Any], command: str) -> str:
                [[s, det[s]["distinct_prompts"], det[s]["ambiguous_prompts"],
                  det[s]["samples_with_conflicting_labels"],
                  "n/a" if det[s]["ceiling"] is None else f"{det[s]['ceiling']:.4f}"] for s in splits]),
+        *_prompt_check(manifest.get("prompt_check")),
         "## Hashes\n",
         _table(["input", "sha256"], [[k, v] for k, v in sorted(manifest["hashes"]["files"].items())]
                + [["rows (content)", manifest["hashes"]["content"]]]),

@@ -349,8 +349,8 @@ class CheckReport:
         return {"proven": 0, "counterexample": 1, "unknown": 3}[self.status]
 
     def verdict(self) -> dict[str, Any]:
-        """The summary a dataset card records."""
-        out: dict[str, Any] = {"status": self.status, "seconds": round(self.seconds, 3)}
+        """The summary a dataset card records (no timing: same spec, same bytes)."""
+        out: dict[str, Any] = {"status": self.status}
         if self.coin:
             out["coin"] = {"rules": self.coin.rules, "sampled_prompts": self.coin.sampled,
                            "coin_prompts": self.coin.coin, "share": self.coin.share}

@@ -65,6 +65,7 @@ class _Trace:
     def __init__(self):
         self.raw: set[tuple[int | None, str]] = set()
         self.count = False
+        self.opaque: set[tuple[int | None, str]] = set()  # numbers used otherwise: compared, rounded
         self.nulls: list[tuple[int | None, str]] = []   # nullable fields read as null, in order
         self.calls: list[tuple[str, Any, frozenset]] = []  # (descriptor, value passed, its source fields)
 
@@ -108,9 +109,25 @@ def _arith(name: str):
     return method
 
 
+def _opaque(name: str):
+    op = getattr(float, name)
+
+    def method(self, *other):
+        _ACTIVE[-1].opaque.update(self.sources)
+        return op(float(self), *(float(o) if isinstance(o, Tracked) else o for o in other))
+
+    method.__name__ = name
+    return method
+
+
 for _name in ("__add__", "__radd__", "__sub__", "__rsub__", "__mul__", "__rmul__", "__truediv__",
               "__rtruediv__", "__neg__", "__pos__", "__abs__"):
     setattr(Tracked, _name, _arith(_name))
+for _name in ("__lt__", "__le__", "__gt__", "__ge__", "__eq__", "__ne__", "__bool__", "__round__", "__int__",
+              "__trunc__", "__floor__", "__ceil__", "__floordiv__", "__rfloordiv__", "__mod__", "__rmod__",
+              "__pow__", "__rpow__"):
+    setattr(Tracked, _name, _opaque(_name))
+Tracked.__hash__ = float.__hash__
 
 
 class _Fields:
@@ -170,12 +187,14 @@ class Shown:
     count: bool
     raw: tuple[tuple[int | None, str], ...]          # (slot, field) rendered as its value
     described: tuple[tuple[str, int | None], ...]    # (descriptor, slot) rendered as its word
+    opaque: tuple[tuple[int | None, str], ...] = ()  # numbers used otherwise (taken as not shown)
 
     def lines(self) -> list[str]:
         out = [COUNT] if self.count else []
         out += [f"{_field(slot, name)} (raw)" for slot, name in self.raw]
-        return out + [f"describe('{d}') of {'the ownship' if slot is None else f'intruders[{slot}]'}"
-                      for d, slot in self.described]
+        out += [f"describe('{d}') of {'the ownship' if slot is None else f'intruders[{slot}]'}"
+                for d, slot in self.described]
+        return out + [f"{_field(slot, name)} (used, not shown as such)" for slot, name in self.opaque]
 
 
 def _field(slot: int | None, name: str) -> str:
@@ -210,13 +229,13 @@ def trace(renderer: Renderer) -> Shown:
     """Render the user template on access-tracking data (the probes and seeded variants) and
     collect what it shows; a describe call whose value is not its descriptor's quantity, or that
     mixes two intruders, is refused naming the template."""
-    count, raw, described = False, set(), set()
+    count, raw, described, opaque = False, set(), set(), set()
     where = renderer.templates / "user.j2"
     for obs in [*probes(), *_variants()]:
         data = obs.model_dump()
         t = _Trace()
 
-        def on_describe(name: str, value: Any) -> None:
+        def on_describe(name: str, value: Any) -> Any:
             if isinstance(value, Tracked):
                 sources = value.sources
             elif value is None and t.nulls:
@@ -224,6 +243,7 @@ def trace(renderer: Renderer) -> Shown:
             else:
                 sources = frozenset()
             t.calls.append((name, value, sources))
+            return float(value) if isinstance(value, Tracked) else value  # the descriptor sees a plain number
 
         _ACTIVE.append(t)
         try:
@@ -234,6 +254,7 @@ def trace(renderer: Renderer) -> Shown:
             _ACTIVE.pop()
         count |= t.count
         raw |= t.raw
+        opaque |= t.opaque
         for name, value, sources in t.calls:
             slots = sorted({s for s, _ in sources if s is not None})
             if len(slots) > 1:
@@ -250,8 +271,8 @@ def trace(renderer: Renderer) -> Shown:
                                 f"quantity (in its order of operations) or change the quantity", where)
             described.add((name, slot))
     order = lambda item: (item[1] is not None, item[1] or 0, item[0])  # noqa: E731
-    return Shown(count, tuple(sorted(raw, key=lambda k: (k[0] is not None, k[0] or 0, k[1]))),
-                 tuple(sorted(described, key=order)))
+    fields = lambda keys: tuple(sorted(keys, key=lambda k: (k[0] is not None, k[0] or 0, k[1])))  # noqa: E731
+    return Shown(count, fields(raw), tuple(sorted(described, key=order)), fields(opaque - raw))
 
 
 # -- the z3 encoding of "shows the same" ---------------------------------------------------
@@ -409,7 +430,7 @@ class _Pair:
     def check(self, query: list, assumptions=(), share: float = 0.5):
         left = self.budget.left()
         if left <= 0:
-            return z3.unknown
+            return z3.unknown, None, "time-out"
         self.solver.set("timeout", max(1, int(1000 * left * share)))
         self.solver.push()
         try:
@@ -501,6 +522,11 @@ def _counterexample(pair: _Pair, model) -> Counterexample:
         obs.append(Witnesses(problem, base, engine.seed, coin_value).observation(model))
     prompts = [renderer.user_prompt(o) for o in obs]
     decisions = [engine.decide(Observation.model_validate(o)) for o in obs]
+    if prompts[0] != prompts[1] and pair.shown.opaque:
+        used = ", ".join(_field(*k) for k in pair.shown.opaque)
+        raise SpecError(f"the user template uses {used} other than by `describe` or printing it (compared, "
+                        f"rounded, formatted), which the proof takes as not shown; the pair it found differs "
+                        f"there: describe it with a descriptor", renderer.templates / "user.j2")
     if prompts[0] != prompts[1] or decisions[0].action == decisions[1].action:
         raise EncodingMismatch(f"the counterexample pair does not reproduce (same prompt: {prompts[0] == prompts[1]}, "
                                f"actions {decisions[0].action} and {decisions[1].action}): {obs}")

@@ -171,15 +171,15 @@ class Renderer:
         """The descriptor word for a value: `r.describe('intruder_distance', 300) == 'unsafe'`."""
         if isinstance(value, jinja2.Undefined):
             str(value)  # a typo such as `i.distanc_m`: StrictUndefined raises "... has no attribute ..."
-        word = self.descriptors.describe(name, value)
         on_describe = _ON_DESCRIBE.get()
         if on_describe is not None:
-            on_describe(name, value)
-        return word
+            value = on_describe(name, value)  # a traced value's plain number
+        return self.descriptors.describe(name, value)
 
     def traced_user_prompt(self, ownship, intruders, on_describe) -> str:
         """The user prompt of access-tracking data (toolkit.prompts.check): the same template in the
-        same sandbox, every `describe` call also reported to `on_describe(name, value)`."""
+        same sandbox, every `describe` call reported to `on_describe(name, value)`, which returns the
+        value to describe."""
         token = _ON_DESCRIBE.set(on_describe)
         try:
             return self._render(self._user, ownship=ownship, intruders=intruders)

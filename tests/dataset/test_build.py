@@ -90,8 +90,17 @@ def test_threshold_change_changes_prompts_and_nothing_else(built, tmp_path):
     for name in ("shards", "simulation.lock.json"):
         src = out / name
         (other / name).symlink_to(src, target_is_directory=src.is_dir())
-    # the "unsafe"/"safe" intruder-distance edge (safe_distance_m = 400) moved down to 250 m
-    build(SPEC, {**SMALL, "descriptor_overrides.intruder_distance.edges[1]": 250}, other, workers=1, progress=False)
+    # the "unsafe"/"safe" intruder-distance edge (safe_distance_m = 400) moved down to 250 m: the
+    # prompts no longer determine the labels, refused before simulating unless allowed
+    moved = {**SMALL, "descriptor_overrides.intruder_distance.edges[1]": 250}
+    with pytest.raises(SpecError, match="not proven to determine the labels"):
+        build(SPEC, moved, tmp_path / "refused", workers=1, progress=False)
+    assert not (tmp_path / "refused").exists()
+    build(SPEC, moved, other, workers=1, progress=False, allow_undetermined=True)
+    assert json.loads((other / "manifest.json").read_text())["prompt_check"]["status"] == "counterexample"
+    assert "descriptor `intruder_distance` has no edge there" in (other / "README.md").read_text()
+    assert "Static check (`toolkit prompts check`" in (out / "README.md").read_text()
+    assert json.loads((out / "manifest.json").read_text())["prompt_check"]["status"] == "proven"
     changed = load_from_disk(str(other))["train"]
     for col in ("episode", "step", "agent_id", "observation", "action", "rule_id", "target"):
         assert base[col] == changed[col]

@@ -128,3 +128,21 @@ def test_cli_exit_codes(args, code):
     result = CliRunner().invoke(app, ["prompts", "check", str(SPEC), *args])
     assert result.exit_code == code, result.output
     assert {0: "proven:", 1: "counterexample:", 3: "unknown:"}[code] in result.output
+
+
+def test_an_edge_is_any_arithmetic_over_parameters_and_moves_with_them(tmp_path):
+    """The issue's case: an edge that is a product of two parameters, which the old regex refused;
+    overriding a parameter moves it."""
+    from toolkit.spec.descriptors import load_descriptors
+
+    path = tmp_path / "d.yaml"
+    path.write_text("descriptors:\n  ttc:\n    quantity: intruder.time_to_collision_s\n    unit: s\n"
+                    "    closed: right\n    edges: [ttc_horizon_decisions * decision_interval_s, 100]\n"
+                    "    labels: [soon, later, much later]\n    points: {horizon_s / 2: halfway}\n"
+                    "    missing: never\n")
+    params = {"ttc_horizon_decisions": 6, "decision_interval_s": 2.5, "horizon_s": 30}
+    d = load_descriptors(path, params)["ttc"]
+    assert d.edges == (15.0, 100.0) and d.points == ((15.0, "halfway"),)
+    assert load_descriptors(path, {**params, "ttc_horizon_decisions": 8})["ttc"].edges == (20.0, 100.0)
+    obs = Observation.model_validate({**Plan(SPEC).engine.compiled.examples[0][1].model_dump()})
+    assert d.quantity_of(obs, 0) == 116.05 and d.quantity_of(obs, 1) is None  # the engine's missing value

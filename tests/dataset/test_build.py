@@ -98,7 +98,8 @@ def test_threshold_change_changes_prompts_and_nothing_else(built, tmp_path):
     assert not (tmp_path / "refused").exists()
     build(SPEC, moved, other, workers=1, progress=False, allow_undetermined=True)
     assert json.loads((other / "manifest.json").read_text())["prompt_check"]["status"] == "counterexample"
-    assert "descriptor `intruder_distance` has no edge there" in (other / "README.md").read_text()
+    assert "descriptor `intruder_distance` (quantity `intruder.distance_m`) has no edge at safe_distance_m = 400" \
+        in (other / "README.md").read_text()
     assert "Static check (`toolkit prompts check`" in (out / "README.md").read_text()
     assert json.loads((out / "manifest.json").read_text())["prompt_check"]["status"] == "proven"
     changed = load_from_disk(str(other))["train"]

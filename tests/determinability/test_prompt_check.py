@@ -73,8 +73,17 @@ def test_an_edge_off_its_threshold_gives_a_real_counterexample_and_names_the_edg
     report = check(plan.engine, plan.renderer)
     cx = assert_real_counterexample(plan, plan.renderer, report)
     assert all(len(o["intruders"]) <= 1 for o in cx.observations)  # short: the fewest intruders it needs
-    assert any("`threat`" in s and "safe_distance_m" in s and "(= 400)" in s and "`intruder_distance` has no edge"
-               in s for s in cx.suggestions), cx.suggestions
+    assert cx.suggestions == ["feature `threat` compares `i.distance_m` with `safe_distance_m`; descriptor "
+                              "`intruder_distance` (quantity `intruder.distance_m`) has no edge at safe_distance_m = 400 "
+                              "(its edges: collision_distance_m = 150, 300, 2 * safe_distance_m = 800)"]
+
+
+def test_the_same_speed_point_is_needed_by_the_tie_break():
+    plan = Plan(SPEC, {"descriptor_overrides.intruder_relative_speed.points": {}})
+    cx = assert_real_counterexample(plan, plan.renderer, check(plan.engine, plan.renderer))
+    assert cx.suggestions == ["rule `near_collision_tie_go` compares `speed_advantage` with `0`; descriptor "
+                              "`intruder_relative_speed` (quantity `intruder.speed_mps - ownship.speed_mps`) has no "
+                              "point at 0 (its edges: -10, -3, 0, 3, 10)"]
 
 
 def test_a_template_that_drops_a_field_a_rule_reads_is_caught(plan, tmp_path):

@@ -30,7 +30,6 @@ share of prompts it covers, estimated on seeded random prompt cells.
 from __future__ import annotations
 
 import ast
-import math
 import random
 import time
 import types
@@ -264,7 +263,7 @@ def trace(renderer: Renderer) -> Shown:
             d = renderer.descriptors[name]
             expected = d.quantity_of(obs, slot)
             got = None if value is None else float(value)
-            if got != expected and not (got is not None and expected is not None and math.isnan(got)):
+            if got != expected:
                 about = "the ownship" if slot is None else f"intruders[{slot}]"
                 raise SpecError(f"describe('{name}') of {about} is passed {got!r}, but the descriptor's quantity "
                                 f"`{d.quantity}` is {expected!r} on the same observation: pass exactly the "
@@ -290,12 +289,22 @@ def _word(descriptor, value) -> z3.ArithRef:
 
 
 @dataclass
+class _Item:
+    """One thing the prompt shows, on one observation: shown where `guard` holds, as `value`;
+    `words`: the values it can take when it is a descriptor's word (what the coin share samples)."""
+
+    guard: z3.BoolRef
+    value: z3.ExprRef
+    words: tuple[int, ...] = ()
+
+
+@dataclass
 class _Side:
     """One observation of the pair: its domain, decision and shown terms."""
 
     domain: Domain
     dec: Any
-    items: list[tuple[str, z3.BoolRef, z3.ExprRef]] = field(default_factory=list)  # (what, shown?, value)
+    items: list[_Item] = field(default_factory=list)
     renderable: list[z3.BoolRef] = field(default_factory=list)
 
 
@@ -305,23 +314,23 @@ def _side(prefix: str, codes: dict, engine: Engine, renderer: Renderer, shown: S
     side = _Side(domain, dec)
     enc, params = dec.encoder, engine.parameters
     if shown.count:
-        side.items.append((COUNT, z3.BoolVal(True), domain.count))
+        side.items.append(_Item(z3.BoolVal(True), domain.count))
     for slot, name in shown.raw:
         v = enc.encode(parse(_field(slot, name), Scope(params)).tree)
-        side.items.append((_field(slot, name), v.known, v.value))
+        side.items.append(_Item(v.known, v.value))
     for dname, slot in shown.described:
         d = renderer.descriptors[dname]
         v = enc.encode(parse(d.expr.text if slot is None else quantity_text(d.quantity, slot), Scope(params)).tree)
         present = z3.BoolVal(True) if slot is None else domain.present[slot]
-        side.items.append((f"describe('{dname}') of {'the ownship' if slot is None else f'intruders[{slot}]'}",
-                           present, _word(d, v)))
+        words = tuple(range(len(d.labels) + len(d.points))) + ((-1,) if d.missing is not None else ())
+        side.items.append(_Item(present, _word(d, v), words))
         if d.missing is None:  # the renderer refuses a missing value: no such prompt exists
             side.renderable.append(z3.Implies(present, v.known))
     return side
 
 
 def _same(a: _Side, b: _Side) -> list[z3.BoolRef]:
-    return [z3.And(ga == gb, z3.Implies(ga, va == vb)) for (_, ga, va), (_, gb, vb) in zip(a.items, b.items)]
+    return [z3.And(x.guard == y.guard, z3.Implies(x.guard, x.value == y.value)) for x, y in zip(a.items, b.items)]
 
 
 def _reads_coin(node: ast.AST, features: dict) -> bool:
@@ -535,8 +544,15 @@ def _counterexample(pair: _Pair, model) -> Counterexample:
                           (decisions[0].action, decisions[1].action), rules, _suggest(pair, model))
 
 
-def _fields(node: ast.AST) -> set[str]:
-    return {n.attr for n in ast.walk(node) if isinstance(n, ast.Attribute)}
+def _fields(node: ast.AST, features: dict) -> set[str]:
+    """The observation fields an expression reads, through the features it names."""
+    out = set()
+    for n in ast.walk(node):
+        if isinstance(n, ast.Attribute):
+            out.add(n.attr)
+        elif isinstance(n, ast.Name) and n.id in features:
+            out |= _fields(features[n.id].tree, features)
+    return out
 
 
 def _owner(compiled, text: str) -> str:
@@ -555,6 +571,7 @@ def _suggest(pair: _Pair, model) -> list[str]:
     or a field the prompt does not show at all."""
     compiled, renderer, shown = pair.engine.compiled, pair.renderer, pair.shown
     ev = lambda t: model.eval(t, model_completion=True)  # noqa: E731
+    raw = {name for _, name in shown.raw}
     out: list[str] = []
     for atom in atoms_of(compiled):
         states = []
@@ -566,8 +583,7 @@ def _suggest(pair: _Pair, model) -> list[str]:
         for cmp in (n for n in ast.walk(atom.expr.tree) if isinstance(n, ast.Compare) and len(n.ops) == 1):
             out += _suggest_compare(compiled, renderer, shown, cmp)
         for n in ast.walk(atom.expr.tree):  # booleans and strings read directly
-            if isinstance(n, ast.Attribute) and getattr(n, "_type", NUM) != NUM and \
-                    not any(name == n.attr for _, name in shown.raw):
+            if isinstance(n, ast.Attribute) and getattr(n, "_type", NUM) != NUM and n.attr not in raw:
                 out.append(f"{_owner(compiled, ast.unparse(n))} reads `{ast.unparse(n)}`, which the user "
                            f"template does not show")
     return list(dict.fromkeys(out)) or ["the pair differs in a rule condition the prompt carries no word for"]
@@ -575,40 +591,33 @@ def _suggest(pair: _Pair, model) -> list[str]:
 
 def _suggest_compare(compiled, renderer: Renderer, shown: Shown, cmp: ast.Compare) -> list[str]:
     left, right = cmp.left, cmp.comparators[0]
-    text = ast.unparse(cmp)
-    owner = _owner(compiled, text)
-    sides = [(left, _fields(left)), (right, _fields(right))]
-    fields = _fields(cmp)
+    owner, features = _owner(compiled, ast.unparse(cmp)), compiled.features
+    what = f"{owner} compares `{ast.unparse(left)}` with `{ast.unparse(right)}`"
+    fields = _fields(cmp, features)
     if not fields:
         return []
-    described = {d for d, _ in shown.described}
-    matches = [renderer.descriptors[d] for d in sorted(described) if _fields(renderer.descriptors[d].expr.tree) == fields
-               or _fields(renderer.descriptors[d].expr.tree) >= fields and len(fields) > 1]
+    described = [renderer.descriptors[d] for d in sorted({d for d, _ in shown.described})]
+    reads = {d.name: _fields(d.expr.tree, {}) for d in described}
+    matches = [d for d in described if reads[d.name] == fields] or \
+        [d for d in described if fields <= reads[d.name]]  # the descriptors of exactly these fields, else any
     if not matches:
-        if all(any(name == f for _, name in shown.raw) for f in fields):
+        if fields <= {name for _, name in shown.raw}:
             return []
-        return [f"{owner} compares `{ast.unparse(left)}` with "
-                f"`{ast.unparse(right)}`; no descriptor the user template calls describes it, and it is not shown raw"]
-    const = next(((node, other) for (node, f), (other, _) in (sides, sides[::-1]) if not f), None)
+        return [f"{what}; no descriptor the user template calls describes it, and it is not shown raw"]
+    constant = right if not _fields(right, features) else left if not _fields(left, features) else None
+    equality = isinstance(cmp.ops[0], (ast.Eq, ast.NotEq))
     out = []
     for d in matches:
-        if const is None:  # two observed quantities compared: the edge is where they are equal
-            if 0.0 not in d.edges and 0.0 not in dict(d.points):
-                out.append(f"{owner} compares `{ast.unparse(left)}` with `{ast.unparse(right)}`; descriptor "
-                           f"`{d.name}` (quantity `{d.quantity}`) has no edge or point where they are equal (0)")
+        # a threshold on one side, else two observed values compared: the edge is where they are equal
+        value = 0.0 if constant is None else _evaluate(compiled, constant)
+        if value in (dict(d.points) if equality else (*d.edges, *dict(d.points))):
             continue
-        node, _ = const
-        value = _evaluate(compiled, node)
-        op = type(cmp.ops[0])
-        if op in (ast.Eq, ast.NotEq):
-            ok = value in dict(d.points)
-        else:
-            ok = value in d.edges
-        if not ok:
-            edges = ", ".join(f"{t} = {e:g}" if t != f"{e:g}" else t for t, e in zip(d.edge_text, d.edges))
-            out.append(f"{owner} compares `{ast.unparse(left)}` with `{ast.unparse(right)}` (= {value:g}); "
-                       f"descriptor `{d.name}` has no {'point' if op in (ast.Eq, ast.NotEq) else 'edge'} there "
-                       f"(its edges: {edges})")
+        text = "" if constant is None else ast.unparse(constant)
+        at = ("where they are equal (0)" if constant is None else
+              f"at {text}" if text == f"{value:g}" else f"at {text} = {value:g}")
+        edges = ", ".join(t if t == f"{e:g}" else f"{t} = {e:g}" for t, e in zip(d.edge_text, d.edges))
+        out.append(f"{what}; descriptor `{d.name}` (quantity `{d.quantity}`) has no "
+                   f"{'point' if equality else 'edge'} {at} (its edges: {edges})")
     return out
 
 
@@ -630,14 +639,11 @@ def _coin_share(pair: _Pair, samples: int) -> CoinShare:
         pins = []
         count = rng.randrange(MAX_INTRUDERS + 1)
         pins.append(side.domain.count == count)
-        for (what, guard, value) in side.items:
-            if z3.is_int(value) and what.startswith("describe("):
-                name = what.split("'")[1]
-                d = pair.renderer.descriptors[name]
-                words = list(range(len(d.labels) + len(d.points))) + ([-1] if d.missing else [])
-                pins.append(z3.Implies(guard, value == rng.choice(words)))
-            elif z3.is_bool(value):
-                pins.append(z3.Implies(guard, value == z3.BoolVal(rng.random() < 0.5)))
+        for item in side.items:
+            if item.words:
+                pins.append(z3.Implies(item.guard, item.value == rng.choice(item.words)))
+            elif z3.is_bool(item.value):
+                pins.append(z3.Implies(item.guard, item.value == z3.BoolVal(rng.random() < 0.5)))
         r, model, _ = pair.check(pins, share=0.02)
         if r == z3.sat:
             feasible += 1

@@ -74,8 +74,9 @@ def test_an_edge_off_its_threshold_gives_a_real_counterexample_and_names_the_edg
     cx = assert_real_counterexample(plan, plan.renderer, report)
     assert all(len(o["intruders"]) <= 1 for o in cx.observations)  # short: the fewest intruders it needs
     assert cx.suggestions == ["feature `threat` compares `i.distance_m` with `safe_distance_m`; descriptor "
-                              "`intruder_distance` (quantity `intruder.distance_m`) has no edge at safe_distance_m = 400 "
-                              "(its edges: collision_distance_m = 150, 300, 2 * safe_distance_m = 800)"]
+                              "`intruder_distance` (quantity `intruder.distance_m`) has no edge at "
+                              "safe_distance_m = 400 (its edges: collision_distance_m = 150, 300, "
+                              "2 * safe_distance_m = 800)"]
 
 
 def test_the_same_speed_point_is_needed_by_the_tie_break():

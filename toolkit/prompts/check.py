@@ -527,7 +527,8 @@ def _counterexample(pair: _Pair, model) -> Counterexample:
     base = default_observation(engine.compiled.spec)
     obs = []
     for side in (pair.a, pair.b):
-        problem = types.SimpleNamespace(domain=side.domain, coin=pair.coin, coin_pairs=_own_pairs(side.domain, pair.pairs))
+        problem = types.SimpleNamespace(domain=side.domain, coin=pair.coin,
+                                        coin_pairs=_own_pairs(side.domain, pair.pairs))
         obs.append(Witnesses(problem, base, engine.seed, coin_value).observation(model))
     prompts = [renderer.user_prompt(o) for o in obs]
     decisions = [engine.decide(Observation.model_validate(o)) for o in obs]

@@ -8,10 +8,10 @@ from typing import Optional
 import typer
 
 from toolkit.cli import app
-from toolkit.cli.common import Set, friendly
+from toolkit.cli.common import Param, Set, friendly
+from toolkit.cli.dataset import _dataset_overrides
 from toolkit.prompts.check import TIMEOUT_S
 from toolkit.rules.smt import EncodingMismatch
-from toolkit.spec.source import parse_overrides
 
 prompts_app = typer.Typer(no_args_is_help=True, help="Static checks of a dataset's prompts.")
 app.add_typer(prompts_app, name="prompts")
@@ -21,6 +21,7 @@ INTERNAL = 70
 @prompts_app.command()
 @friendly
 def check(spec: Path = typer.Argument(..., help="dataset spec"), set_: Optional[list[str]] = Set,
+          param: Optional[list[str]] = Param,
           timeout: float = typer.Option(TIMEOUT_S, "--timeout", min=0.001, max=86_400,
                                         help="seconds for the solver; undecided by then is exit 3")):
     """Prove (z3) that two observations rendering the same user prompt get the same label.
@@ -28,7 +29,7 @@ def check(spec: Path = typer.Argument(..., help="dataset spec"), set_: Optional[
     from toolkit.dataset.build import Plan
     from toolkit.prompts.check import check as check_prompts
 
-    plan = Plan(spec, parse_overrides(set_))
+    plan = Plan(spec, _dataset_overrides(spec, set_, param))
     try:
         report = check_prompts(plan.engine, plan.renderer, timeout)
     except EncodingMismatch as exc:

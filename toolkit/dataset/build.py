@@ -1,17 +1,19 @@
 """`toolkit build-dataset`: dataset spec -> simulated, labelled, rendered Hugging Face dataset.
 
 Everything that can fail on bad input (the spec, the scenario, the rule spec and its
-static check, the descriptors, the templates, an output folder that is not this spec's)
-fails before the first episode is simulated and before anything is written. The output
-folder is locked for the build (a second build into it fails at once). Episodes go to
-shards/ (resumable; a damaged shard is simulated again), then the rows are labelled by a
-fresh rule engine, rendered, split by episode and written whole beside the old folder with a
-card, a manifest and copies of the inputs, and switched in with one rename.
+static check, the descriptors, the templates, the proof that the prompts determine the labels
+(`toolkit prompts check`; `allow_undetermined` turns a failed proof into a warning), an output
+folder that is not this spec's) fails before the first episode is simulated and before anything
+is written. The output folder is locked for the build (a second build into it fails at once).
+Episodes go to shards/ (resumable; a damaged shard is simulated again), then the rows are
+labelled by a fresh rule engine, rendered, split by episode and written whole beside the old
+folder with a card, a manifest and copies of the inputs, and switched in with one rename.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +24,7 @@ from toolkit.dataset.episodes import EpisodeTask, read_shard, shard_path, simula
 from toolkit.files import is_inside, output_lock, sha256_file, write_atomic, write_json
 from toolkit.prompts import load_renderer
 from toolkit.rules import load_rules
+from toolkit.prompts.check import check as check_prompts
 from toolkit.rules.analysis import check
 from toolkit.sim.executor import default_workers, episode_seed, run_all
 from toolkit.spec.dataset import LoadedDatasetSpec, load_dataset_spec
@@ -149,11 +152,27 @@ def check_sources(out: Path, sources: dict[str, Path], folders: dict[str, Path],
             raise SpecError(f"output folder {out} holds the {what} {src}: writing the dataset would replace it", where)
 
 
+def prompt_verdict(plan: Plan, allow_undetermined: bool = False) -> dict[str, Any]:
+    """`toolkit prompts check` on the plan: its verdict for the card; a build refuses a spec whose
+    prompts are not proven to determine the labels unless `allow_undetermined` (then a warning)."""
+    report = check_prompts(plan.engine, plan.renderer)
+    verdict = report.verdict()
+    if report.status != "proven":
+        what = (f"counterexample: {report.counterexample.suggestions[0]}" if report.counterexample
+                else f"undecided: {report.reason}")
+        message = (f"the prompts are not proven to determine the labels (`toolkit prompts check`: {what})")
+        if not allow_undetermined:
+            raise SpecError(message + "; --allow-undetermined builds anyway", plan.loaded.file)
+        print(f"warning: {plan.loaded.file}: {message}; building anyway (--allow-undetermined)", file=sys.stderr)
+    return verdict
+
+
 def build(spec_path, overrides: dict[str, Any] | None = None, out: str | Path | None = None,
           workers: int | None = None, progress: bool = True, executor: str = "process",
-          address: str | None = None, retries: int = 1) -> BuildResult:
+          address: str | None = None, retries: int = 1, allow_undetermined: bool = False) -> BuildResult:
     t0 = time.perf_counter()
     plan = Plan(spec_path, overrides, out, workers)
+    verdict = prompt_verdict(plan, allow_undetermined)
     plan.check_output()
     with output_lock(plan.out):
         plan.claim()
@@ -179,28 +198,13 @@ def build(spec_path, overrides: dict[str, Any] | None = None, out: str | Path | 
                 for e in damaged:   # truncated or foreign: simulate that episode again
                     shard_path(plan.shards, e).unlink()
                 todo = damaged
-        counts = assemble(plan, docs, timing)
+        counts = assemble(plan, docs, timing, verdict)
     timing["total_s"] = time.perf_counter() - t0
     return BuildResult(plan.out, counts, len(episodes) - reused, reused, timing)
 
 
-def _simulate(plan: Plan, todo: list[int], advance, executor: str, address: str | None, retries: int) -> None:
-    """Simulate the episodes `todo`, each shard written as it arrives; fail if any failed every attempt."""
-    def store(record: dict) -> None:
-        if not record.get("error"):
-            write_atomic(shard_path(plan.shards, record["episode"]), record.pop("text"))
-            advance(record["episode"], record["rows"])
-
-    records = run_all(plan.tasks(todo), simulate, plan.workers, retries, progress=store, executor=executor,
-                      address=address, identity=lambda t: {"episode": t.episode})
-    failed = [r for r in records if r.get("error")]
-    if failed:
-        raise RuntimeError(f"{plan.out}: {len(failed)} of {len(records)} episodes failed after {retries + 1} attempts "
-                           f"(episode {failed[0]['episode']}: {failed[0]['error']}); the finished shards are kept: "
-                           "run the build again to resume")
-
-
-def assemble(plan: Plan, docs: dict[int, dict], timing: dict[str, float]) -> dict[str, int]:
+def assemble(plan: Plan, docs: dict[int, dict], timing: dict[str, float],
+             prompt_check: dict[str, Any] | None = None) -> dict[str, int]:
     s = plan.loaded.spec
     raw = []
     for e, doc in sorted(docs.items()):
@@ -226,7 +230,8 @@ def assemble(plan: Plan, docs: dict[int, dict], timing: dict[str, float]) -> dic
         "seed": s.seed, "episodes": s.episodes, "episode_splits": {str(e): name for e, name in sorted(split.items())},
         "simulation": plan.simulation, "rule_parameters": plan.engine.parameters,
         "actions": [dict(a) for a in plan.engine.compiled.actions.template_data()],
-        "descriptor_overrides": s.descriptor_overrides, "files": files},
+        "descriptor_overrides": s.descriptor_overrides, "files": files,
+        **({"prompt_check": prompt_check} if prompt_check is not None else {})},
         Inputs(plan.rules, plan.loaded.descriptors, plan.renderer), s.output.parquet, carry=("shards", LOCK))
     timing["write_s"] = time.perf_counter() - t
     return {k: len(v) for k, v in by_split.items()}

@@ -32,6 +32,7 @@ naming the template and the rule spec.
 
 from __future__ import annotations
 
+import contextvars
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,6 +52,9 @@ from toolkit.spec.source import SpecError
 TEMPLATES = ("system.j2", "user.j2", "response.j2")
 _RENDER_ERRORS = (jinja2.TemplateError, DescriptorError, ArithmeticError, TypeError, ValueError, LookupError,
                   RecursionError, MemoryError)
+
+
+_ON_DESCRIBE: contextvars.ContextVar = contextvars.ContextVar("on_describe", default=None)
 
 
 def _prompt(system: str, user: str) -> list[dict[str, str]]:
@@ -187,7 +191,20 @@ class Renderer:
         """The descriptor word for a value: `r.describe('intruder_distance', 300) == 'unsafe'`."""
         if isinstance(value, jinja2.Undefined):
             str(value)  # a typo such as `i.distanc_m`: StrictUndefined raises "... has no attribute ..."
+        on_describe = _ON_DESCRIBE.get()
+        if on_describe is not None:
+            value = on_describe(name, value)  # a traced value's plain number
         return self.descriptors.describe(name, value)
+
+    def traced_user_prompt(self, ownship, intruders, on_describe) -> str:
+        """The user prompt of access-tracking data (toolkit.prompts.check): the same template in the
+        same sandbox, every `describe` call reported to `on_describe(name, value)`, which returns the
+        value to describe."""
+        token = _ON_DESCRIBE.set(on_describe)
+        try:
+            return self._render(self._user, ownship=ownship, intruders=intruders)
+        finally:
+            _ON_DESCRIBE.reset(token)
 
     def user_prompt(self, observation: Observation | dict[str, Any]) -> str:
         obs = observation if isinstance(observation, Observation) else Observation.model_validate(observation)

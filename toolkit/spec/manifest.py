@@ -77,6 +77,7 @@ class DatasetManifest(_Strict):
     counts: dict[Split, int]
     statistics: dict[str, Any]
     determinability: dict[str, Any]
+    prompt_check: dict[str, Any] | None = Field(None, description="the verdict of `toolkit prompts check`")
     hashes: Hashes
     versions: dict[str, str | None]
     relabelled_from: str | None = Field(None, description="content hash of the dataset it was relabelled from")

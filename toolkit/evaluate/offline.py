@@ -108,9 +108,9 @@ def _vocabulary(models: list[ModelRef], data_setup):
     from toolkit.spec.actions import check_vocabulary
     from toolkit.spec.rules import load_rulespec
 
-    actions = load_rulespec(data_setup.rules).actions
+    actions = load_rulespec(data_setup.rules.path).actions
     for ref in models:
-        rules = ref.rules if ref.kind == "rules" else prompt_setup(ref.manifest).rules if ref.manifest else None
+        rules = ref.rules if ref.kind == "rules" else prompt_setup(ref.manifest).rules.path if ref.manifest else None
         if rules is not None:
             check_vocabulary(actions, load_rulespec(rules).actions, f"{ref.label} against the dataset")
     return actions

@@ -320,7 +320,7 @@ def _side(prefix: str, codes: dict, engine: Engine, renderer: Renderer, shown: S
         side.items.append(_Item(v.known, v.value))
     for dname, slot in shown.described:
         d = renderer.descriptors[dname]
-        v = enc.encode(parse(d.expr.text if slot is None else quantity_text(d.quantity, slot), Scope(params)).tree)
+        v = enc.encode(parse(quantity_text(d.expanded, slot or 0), Scope(params)).tree)
         present = z3.BoolVal(True) if slot is None else domain.present[slot]
         words = tuple(range(len(d.labels) + len(d.points))) + ((-1,) if d.missing is not None else ())
         side.items.append(_Item(present, _word(d, v), words))

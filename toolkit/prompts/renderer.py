@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextvars
 import os
+from types import MappingProxyType
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -201,8 +202,10 @@ class Renderer:
         same sandbox, every `describe` call reported to `on_describe(name, value)`, which returns the
         value to describe."""
         token = _ON_DESCRIBE.set(on_describe)
+        speeds = {} if self._interval is None else {"next_speed": MappingProxyType(dict(  # traced arithmetic
+            self.actions.next_speeds(ownship["speed_mps"], ownship["accel_mps2"], self._interval)))}
         try:
-            return self._render(self._user, ownship=ownship, intruders=intruders)
+            return self._render(self._user, ownship=ownship, intruders=intruders, **speeds)
         finally:
             _ON_DESCRIBE.reset(token)
 

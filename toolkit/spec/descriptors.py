@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from toolkit.files import sha256_text
 from toolkit.rules.codegen import compile_scalar, scalar_inputs
+from toolkit.spec.actions import default_action_set
 from toolkit.spec.expr import INTRUDER, NUM, Expr, ExprError, Scope, parse
 from toolkit.spec.source import Source, read_yaml, set_overrides, validate
 
@@ -91,6 +92,7 @@ class Descriptor:
     points: tuple[tuple[float, str], ...]
     missing: str | None
     expr: Expr = field(compare=False, repr=False)                 # the quantity about intruders[QUANTITY_SLOT]
+    expanded: str = field(compare=False, repr=False)  # the quantity about `intruder`, next_speed(...) written out
     parameters: dict[str, float] = field(compare=False, repr=False)
 
     def __post_init__(self):
@@ -245,11 +247,12 @@ def _written(edge: float | str, value: float) -> str:
     return f"{edge} = {_num(value)}" if isinstance(edge, str) else _num(value)
 
 
-def _compile(source: Source, name: str, spec: DescriptorSpec, parameters: dict[str, float]) -> Descriptor:
+def _compile(source: Source, name: str, spec: DescriptorSpec, parameters: dict[str, float],
+             speeds: dict[str, str]) -> Descriptor:
     loc = ("descriptors", name)
     if not NAME.fullmatch(name):
         raise source.error(loc, "a descriptor name must be an identifier (templates call it by name)")
-    quantity = _quantity(source, loc + ("quantity",), spec.quantity, parameters)
+    quantity, expanded = _quantity(source, loc + ("quantity",), spec.quantity, parameters, speeds)
     edges = [_constant(source, loc + ("edges", k), e, parameters) for k, e in enumerate(spec.edges)]
     for k in range(1, len(edges)):
         if edges[k] <= edges[k - 1]:
@@ -275,16 +278,20 @@ def _compile(source: Source, name: str, spec: DescriptorSpec, parameters: dict[s
         points[x] = word
     return Descriptor(name, spec.quantity, spec.unit, spec.closed, tuple(edges),
                       tuple(str(e) if isinstance(e, str) else _num(e) for e in spec.edges),
-                      tuple(spec.labels), tuple(sorted(points.items())), spec.missing, quantity, dict(parameters))
+                      tuple(spec.labels), tuple(sorted(points.items())), spec.missing, quantity, expanded,
+                      dict(parameters))
 
 
-def _quantity(source: Source, loc: tuple, text: str, parameters: dict[str, float]) -> Expr:
-    """The quantity checked in the condition language with `intruder` as one intruder, then
-    compiled about intruders[QUANTITY_SLOT]; it may not range over `intruders`."""
-    e = _expression(source, loc, text, Scope(parameters, extra={"intruder": INTRUDER}))
+def _quantity(source: Source, loc: tuple, text: str, parameters: dict[str, float],
+              speeds: dict[str, str]) -> tuple[Expr, str]:
+    """The quantity checked in the condition language with `intruder` as one intruder (and
+    `next_speed('<action>')` the rule spec's speeds), then compiled about intruders[QUANTITY_SLOT];
+    it may not range over `intruders`. Also its text with next_speed written out."""
+    e = _expression(source, loc, text, Scope(parameters, extra={"intruder": INTRUDER}, actions=speeds))
     if any(isinstance(n, ast.Name) and n.id == "intruders" for n in ast.walk(e.tree)):
         raise source.error(loc, "a quantity describes the ownship and one `intruder`; it cannot read `intruders`")
-    return _expression(source, loc, quantity_text(e.text, QUANTITY_SLOT), Scope(parameters))
+    expanded = ast.unparse(e.tree)
+    return _expression(source, loc, quantity_text(expanded, QUANTITY_SLOT), Scope(parameters)), expanded
 
 
 def split_overrides(source: Source, overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -306,14 +313,16 @@ def _check_actions(source: Source, name: str, spec: DescriptorSpec, actions) -> 
 
 def compile_descriptors(source: Source, parameters: dict[str, float],
                         overrides: dict[str, Any] | None = None, actions=None) -> DescriptorSet:
-    """Override, validate and resolve against the rule parameters (and, given them, check the
-    actions quantities name against the rule spec's); the hash is of the overridden data."""
+    """Override, validate and resolve against the rule parameters and the rule spec's actions
+    (default: the documented default vocabulary), which `next_speed(...)` in a quantity names;
+    the hash is of the overridden data."""
     set_overrides(source, overrides, DescriptorFile)
     spec = validate(DescriptorFile, source)
-    compiled = {name: _compile(source, name, d, parameters) for name, d in spec.descriptors.items()}
+    actions = actions if actions is not None else default_action_set()
     for name, d in spec.descriptors.items():
-        if actions is not None:
-            _check_actions(source, name, d, actions)
+        _check_actions(source, name, d, actions)
+    speeds = actions.speed_exprs()
+    compiled = {name: _compile(source, name, d, parameters, speeds) for name, d in spec.descriptors.items()}
     digest = sha256_text(json.dumps(source.data, sort_keys=True, separators=(",", ":"), default=str))
     return DescriptorSet(compiled, source.file, digest)
 

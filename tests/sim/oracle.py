@@ -58,7 +58,7 @@ class ProbePolicy:
             route = self.airspace.routes[self.route_of[other]]
             dist = float(geo.kwikdist(t.lat[i], t.lon[i], t.lat[j], t.lon[j])) * NM
             _, dj = geo.qdrdist(t.lat[j], t.lon[j], wp.lat, wp.lon)
-            front = float(dj) * NM < own.dist_to_next_wpt_m or dist < self.nmac_m
+            front = self._ahead(t, j, other, own, float(dj) * NM) or dist < self.nmac_m
             if j != i and own.next_wpt_id in route and dist <= own.sensing_range_m and \
                     (front or self.sim.intruders == "converging"):
                 eligible.append((dist, other, j))
@@ -76,7 +76,7 @@ class ProbePolicy:
             if x.lat != float(t.lat[j]) or x.speed_mps != float(t.tas[j]):
                 self._fail(o, f"{x.id} state differs from BlueSky")
             _, dj = geo.qdrdist(t.lat[j], t.lon[j], wp.lat, wp.lon)
-            if x.ahead != (float(dj) * NM < own.dist_to_next_wpt_m):
+            if x.ahead != self._ahead(t, j, x.id, own, float(dj) * NM):
                 self._fail(o, f"{x.id} ahead={x.ahead} but it is {float(dj) * NM:.1f} m from {own.next_wpt_id}")
             if x.same_route != (x.route_id == own.route_id):
                 self._fail(o, f"{x.id} same_route")
@@ -88,9 +88,22 @@ class ProbePolicy:
                 else:   # distance / closing speed, the closing speed by a finite difference
                     h = 1e-3
                     closing = (_separation_after(t, i, j, 0.0) - _separation_after(t, i, j, h)) / h
-                    if not math.isclose(x.time_to_collision_s, x.distance_m / closing, rel_tol=1e-3):
+                    # compared as closing speeds: on near-parallel tracks the finite difference
+                    # of a 1e-3 s step is only good to ~1e-6 m/s, and the TTC is 1e5 s
+                    if not math.isclose(x.distance_m / x.time_to_collision_s, closing, rel_tol=1e-3, abs_tol=1e-5):
                         self._fail(o, f"{x.id} ttc {x.time_to_collision_s:.2f} s != distance / closing speed "
                                       f"{x.distance_m / closing:.2f} s")
+
+
+    def _ahead(self, t, j: int, other: str, own, dj_m: float) -> bool:
+        """Nearer the ownship's next waypoint, or past it: BlueSky's active waypoint of `other`
+        comes later on its route than the ownship's next waypoint."""
+        if dj_m < own.dist_to_next_wpt_m:
+            return True
+        chain = self.airspace.routes[self.route_of[other]]
+        active = next(w for w in chain if (self.airspace.waypoints[w].lat, self.airspace.waypoints[w].lon)
+                      == (round(float(t.actwp.lat[j]), 6), round(float(t.actwp.lon[j]), 6)))
+        return own.next_wpt_id in chain and chain.index(active) > chain.index(own.next_wpt_id)
 
 
 def _separation_after(t, i: int, j: int, dt: float) -> float:

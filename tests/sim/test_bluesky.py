@@ -23,9 +23,13 @@ class Accelerate:
 
 
 def test_declared_top_speed_and_acceleration_are_flown(tmp_path):
-    """X is commanded past 44 m/s (AMZN's stock cap): it flies 44.88, ramping at 1.71 m/s^2; Y at 1.02 to 30.12."""
+    """X is commanded past 44 m/s (AMZN's stock cap): it flies 44.88, ramping at 1.71 m/s^2; Y at 1.02 to 30.12.
+
+    Both fly R1 accelerating blindly, so the faster may catch the slower: `on_nmac: continue`
+    keeps both flying to the route's end (removal would cut the trace at the NMAC)."""
     scen = load_scenario(write_scenario(tmp_path, pool=("R1",), per_route=2, window=(0, 30)),
-                         {"agents.X.desired_speed_mps": {"min": 30, "max": 30},
+                         {"sim.on_nmac": "continue",
+                          "agents.X.desired_speed_mps": {"min": 30, "max": 30},
                           "agents.Y.desired_speed_mps": {"min": 20, "max": 20}})
     seed = next(k for k in range(100) if {p.config for p in draw_agents(scen, k)} == {"X", "Y"})
     result = run_episode(scen, seed, Accelerate())

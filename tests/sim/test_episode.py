@@ -12,12 +12,14 @@ from toolkit.sim import (ConstantSpeedPolicy, assign_policies, draw_agents, load
 def test_rules_fly_scenario_a_to_completion(episode_a, scenario_a):
     result, _ = episode_a
     s = result.summary()
-    assert s["ended_by"] == "all exited" and s["agents"] == s["completed"] == 25
+    # on_nmac: remove (sim.yaml): every drone either completes or is removed at its NMAC
+    assert s["ended_by"] == "all exited" and s["agents"] == 25
     assert s["nmacs"] == len(result.nmacs) and isinstance(s["nmacs"], int)
+    assert s["completed"] == 25 - len({a for e in result.nmacs for a in e.agents})
     assert set(s["policies"]) == {"rules"}
     for o in result.outcomes.values():
-        assert o.completed and o.flight_time_s > 0 and o.exit_time_s == o.spawn_time_s + o.flight_time_s
-        assert o.had_nmac == any(o.id in e.agents for e in result.nmacs)
+        assert o.completed != o.removed and o.flight_time_s > 0 and o.exit_time_s == o.spawn_time_s + o.flight_time_s
+        assert o.had_nmac == o.removed == any(o.id in e.agents for e in result.nmacs)
     for e in result.nmacs:
         assert e.policies == ("rules", "rules")
         assert e.distance_m < scenario_a.sim.nmac_horizontal_m.value

@@ -68,7 +68,8 @@ def test_cli_simulate(tmp_path):
                                    "--set", "traffic.per_route=2", "--plot", str(out["png"]),
                                    "--scn", str(out["scn"]), "--out", str(out["json"])])
     assert res.exit_code == 0, res.output
-    assert re.search(r"A seed 3: 10 drones, 10 completed, \d+ NMACs", res.output)
+    run = re.search(r"A seed 3: 10 drones, (\d+) completed, (\d+) NMACs", res.output)
+    assert run and int(run[1]) <= 10 - int(run[2])     # each NMAC removes its two drones
     assert "rules: 10 drones" in res.output and "mean flight time" in res.output
     assert all(p.stat().st_size > 0 for p in out.values())
     assert json.loads(out["json"].read_text())["summary"]["agents"] == 10

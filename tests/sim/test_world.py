@@ -101,7 +101,11 @@ def test_forensics_of_a_planted_nmac(crossings, tmp_path):
     for agent in e["agents"]:
         last = e["decisions"][agent]
         assert len(last) == 5 and all(d["action"] == "hold" and d["rule_id"] is None for d in last)
-        assert last[-1]["time_s"] <= e["time_s"] and last[-1]["intruder"] in e["agents"]
+        # equidistant from WP5, neither is the other's front intruder until inside the NMAC
+        # radius, which the last decision (a step before the NMAC) is not yet
+        other = next(a for a in e["agents"] if a != agent)
+        assert last[-1]["time_s"] <= e["time_s"] and last[-1]["intruder"] in (None, other)
+        assert (last[-1]["separation_m"] is None) == (last[-1]["intruder"] is None)
         track = e["tracks"][agent]
         assert track[-1][0] == e["time_s"] and e["time_s"] - track[0][0] == 60
     path = tmp_path / "episode.json"

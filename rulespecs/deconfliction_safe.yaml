@@ -10,10 +10,13 @@
 # - slot_conflict: an intruder ahead on another route heading for the same waypoint that
 #   reaches it less than arrival_headway_s before the ownship would (arrival times at the
 #   current speeds), seen as far as the sensing range: the one behind yields the slot;
-# - brake_threat: an intruder ahead the ownship closes on, nearer than the safe distance
-#   plus the braking distance of the speed difference plus one decision interval of closing
-#   (the safe distance grows with the closing speed; a Y brakes at 1.02 m/s^2 behind an X
-#   that brakes at 1.71).
+# - brake_threat: an intruder ahead nearer than the ownship could stop behind if the intruder
+#   braked as hard as any drone can: the collision distance, a margin, one decision interval
+#   at the ownship's speed, and the ownship's stopping distance less the intruder's (at the
+#   strongest deceleration of Table 1). Forensics of the first version (closing speed alone,
+#   C seed 0): a Y 226 m behind an X that was braking at 1.71 m/s^2 for traffic of its own
+#   decelerated at 1.02 and still lost the 76 m; counting the leader's possible braking is
+#   the "responsibility-sensitive" following distance of road traffic.
 name: deconfliction_safe
 description: >
   Appendix A of "LLM-based tactical deconfliction" (FIRST hit, the appendix's order): far from
@@ -49,6 +52,16 @@ parameters:
     source: >
       150 m (the NMAC radius) at 20 m/s (the slowest desired speed) is 7.5 s; 10 s leaves a
       margin for the decision interval and the speed ramp
+  following_margin_m:
+    value: 50
+    unit: m
+    description: kept beyond the collision distance when stopped behind an intruder
+    source: a third of the NMAC radius, for the speed ramp between two decisions
+  max_brake_mps2:
+    value: 1.71
+    unit: m/s^2
+    description: the hardest an intruder ahead may brake
+    source: Table 1's strongest deceleration (X, the Google Wing Hummingbird); Y brakes at 1.02
   decision_interval_s:
     value: 1
     unit: s
@@ -69,11 +82,11 @@ features:
     description: an intruder ahead on another route takes the shared waypoint's slot before the ownship
   brake_threat:
     expr: >
-      any(i.ahead and ownship.speed_mps > i.speed_mps
-          and i.distance_m <= safe_distance_m
-             + (ownship.speed_mps - i.speed_mps) * (ownship.speed_mps - i.speed_mps) / (2 * ownship.accel_mps2)
-             + (ownship.speed_mps - i.speed_mps) * decision_interval_s for i in intruders)
-    description: an intruder ahead the ownship could not brake behind in time
+      any(i.ahead and i.distance_m <= collision_distance_m + following_margin_m
+             + ownship.speed_mps * decision_interval_s
+             + max(0, ownship.speed_mps * ownship.speed_mps / (2 * ownship.accel_mps2)
+                      - i.speed_mps * i.speed_mps / (2 * max_brake_mps2)) for i in intruders)
+    description: an intruder ahead the ownship could not stop behind if it braked as hard as any drone can
   threat:
     expr: any(i.distance_m <= safe_distance_m for i in intruders) or slot_conflict or brake_threat
     description: some intruder is within the safe distance, or takes the slot ahead, or needs braking now

@@ -15,7 +15,11 @@ Definitions, vectorised over all agents of a decision step:
   candidate, ahead or behind. The two closest by distance_m are kept, closest first (ties
   by BlueSky order).
 - ahead: the intruder is closer than the ownship to the ownship's next waypoint (both
-  by qdrdist).
+  by qdrdist), or it has already passed that waypoint (its own next waypoint comes later on
+  its route): a drone 250 m past a merge is in front of one 200 m before it on the trunk
+  they share, though farther from the merge. Without the second clause such a leader drops
+  out of the front intruders (FINDINGS, C episode 2: a drone accelerated blind into one
+  braking just past WP4).
 - same_route: both fly the same route id.
 - time_to_collision_s (sim setting `time_to_collision`), with constant ground velocities
   on a local flat earth: `closing_speed` (Appendix B: 116.05 s = 1074.77 m / 9.26 m/s) is
@@ -69,9 +73,11 @@ class ObservationBuilder:
         self.wp_lat = np.array([w.lat for w in airspace.waypoints.values()])
         self.wp_lon = np.array([w.lon for w in airspace.waypoints.values()])
         self.route_ids = list(airspace.routes)
-        self.route_has = np.zeros((len(self.route_ids), len(self.wp_ids)), bool)
+        # route_pos[r, w]: index of waypoint w in route r's chain, -1 where r does not pass w
+        self.route_pos = np.full((len(self.route_ids), len(self.wp_ids)), -1)
         for r, chain in enumerate(airspace.routes.values()):
-            self.route_has[r, [self.wp_ids.index(w) for w in chain]] = True
+            self.route_pos[r, [self.wp_ids.index(w) for w in chain]] = np.arange(len(chain))
+        self.route_has = self.route_pos >= 0
         self.configs = scenario.configurations
         self.nmac_m = scenario.sim.nmac_horizontal_m.value
         self.ttc = self.time_to_nmac if scenario.sim.time_to_collision == "nmac_radius" else self.time_to_close
@@ -128,7 +134,10 @@ class ObservationBuilder:
         sensing = np.array([self.configs[c].sensing_range_m for c in s.config])
         candidate = self.route_has[s.route][:, s.next_wp].T & (dist <= sensing[:, None])
         np.fill_diagonal(candidate, False)
-        ahead = to_wp[:, s.next_wp].T < d_next[:, None]      # [i, j]: j nearer i's waypoint
+        # [i, j]: j nearer i's next waypoint, or already past it on j's route
+        own_wp_on_j = self.route_pos[s.route][:, s.next_wp].T
+        passed = (own_wp_on_j >= 0) & (self.route_pos[s.route, s.next_wp][None, :] > own_wp_on_j)
+        ahead = (to_wp[:, s.next_wp].T < d_next[:, None]) | passed
         if self.front_only:
             candidate &= ahead | (dist < self.nmac_m)
         order = np.argsort(np.where(candidate, dist, np.inf), axis=1, kind="stable")[:, :2]

@@ -13,7 +13,9 @@ descriptor_overrides: {}
 templates: ../../templates
 record:
   configs: [X, Y]              # every ownship of both configurations
-  every: 1                     # at every decision step
+  every: 5                     # every 5th decision step (5 s at sim.yaml's 1 s interval): the
+                               # sample count of the earlier 5 s interval, so builds and CI stay
+                               # as fast; consecutive 1 s decisions are near duplicates anyway
 splits: {train: 0.7, validation: 0.15, test: 0.15}   # by episode: no episode in two splits
 output:
   dir: out/default

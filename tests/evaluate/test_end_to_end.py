@@ -199,8 +199,10 @@ def test_closed_loop_table3_from_a_spec(sft, data, tmp_path):
 
     scen = load_scenario(ROOT / "experiments" / "scenarios" / "A.yaml",
                          {"traffic.per_route": 2, "sim.time_cap_s": 700})
-    seats = RulePolicy(load_engine(ROOT / "rulespecs" / "deconfliction.yaml", {"decision_interval_s": 5.0}), "Rules")
-    rest = rule_policy(ROOT / "rulespecs" / "deconfliction.yaml", 5.0, name="rule-based")
+    interval = scen.sim.decision_interval_s
+    seats = RulePolicy(load_engine(ROOT / "rulespecs" / "deconfliction.yaml", {"decision_interval_s": interval}),
+                       "Rules")
+    rest = rule_policy(ROOT / "rulespecs" / "deconfliction.yaml", interval, name="rule-based")
     seed = records[2]["seed"]
     mapping = assign_policies([p.id for p in draw_agents(scen, seed)], seats, 4, rest, seed)
     llm = {a for a, p in mapping.items() if p is seats}

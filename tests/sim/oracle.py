@@ -86,10 +86,10 @@ class ProbePolicy:
                     if not math.isclose(miss, self.nmac_m, rel_tol=1e-3):
                         self._fail(o, f"{x.id} after ttc {x.time_to_collision_s:.1f} s they are {miss:.1f} m apart")
                 else:   # distance / closing speed, the closing speed by a finite difference
-                    h = 1e-3
-                    closing = (_separation_after(t, i, j, 0.0) - _separation_after(t, i, j, h)) / h
-                    # compared as closing speeds: on near-parallel tracks the finite difference
-                    # of a 1e-3 s step is only good to ~1e-6 m/s, and the TTC is 1e5 s
+                    h = 1e-3     # a central difference: no error from the separation's curvature
+                    closing = (_separation_after(t, i, j, -h) - _separation_after(t, i, j, h)) / (2 * h)
+                    # compared as closing speeds: on near-parallel tracks the difference is only
+                    # good to ~1e-6 m/s, and the TTC is 1e5 s
                     if not math.isclose(x.distance_m / x.time_to_collision_s, closing, rel_tol=1e-3, abs_tol=1e-5):
                         self._fail(o, f"{x.id} ttc {x.time_to_collision_s:.2f} s != distance / closing speed "
                                       f"{x.distance_m / closing:.2f} s")

@@ -53,8 +53,9 @@ def plot_episode(result: EpisodeResult, scenario: Scenario, path, order: list[st
     for rid, chain in airspace.routes.items():
         xy = [km(airspace.waypoints[w].lat, airspace.waypoints[w].lon) for w in chain]
         on = rid in active_routes
-        ax.plot([p[0] for p in xy], [p[1] for p in xy], color="0.6" if on else "0.88", lw=5 if on else 2,
-                alpha=0.6, zorder=1, solid_capstyle="round")
+        # idle routes dashed, so scenarios that differ by their routes (A, B, C) differ at a glance
+        ax.plot([p[0] for p in xy], [p[1] for p in xy], color="0.6" if on else "0.7", lw=5 if on else 1.5,
+                ls="-" if on else (0, (4, 3)), alpha=0.6 if on else 0.9, zorder=1, solid_capstyle="round")
         ax.annotate(rid if on else f"{rid} (idle)", xy[0], textcoords="offset points", xytext=(-14, 8),
                     fontsize=9, color="0.2" if on else "0.65", weight="bold" if on else "normal")
     for wid, w in airspace.waypoints.items():

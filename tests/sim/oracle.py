@@ -51,7 +51,7 @@ class ProbePolicy:
         if own.next_wpt_type != wp.type:
             self._fail(o, "next_wpt_type")
         _, d = geo.qdrdist(t.lat[i], t.lon[i], t.actwp.lat[i], t.actwp.lon[i])
-        if not math.isclose(own.dist_to_next_wpt_m, float(d) * NM, rel_tol=1e-9):
+        if not math.isclose(own.dist_to_next_wpt_m, float(d) * NM, rel_tol=1e-9, abs_tol=1e-6):   # 1 um at the waypoint
             self._fail(o, f"dist_to_next_wpt_m {own.dist_to_next_wpt_m} != qdrdist {float(d) * NM}")
         eligible = []
         for j, other in enumerate(ids):

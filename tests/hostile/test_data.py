@@ -160,15 +160,13 @@ def test_out_inside_the_templates_folder_is_refused(tmp_path):
     assert tree(tmp_path) == before
 
 
-def test_out_inside_the_spec_folder_or_holding_a_source_is_refused(tmp_path):
+def test_out_holding_a_source_is_refused(tmp_path):
     specs = tmp_path / "specs"
     specs.mkdir()
     spec = specs / "d.yaml"
     spec.write_text(SPEC.read_text().replace("../scenarios/", f"{SPEC.parent.parent}/scenarios/")
                     .replace("../../", f"{ROOT}/"))
     before = tree(tmp_path)
-    r = runner.invoke(app, ["build-dataset", str(spec), "--out", str(specs / "out"), "--quiet"])
-    assert r.exit_code == 2 and "lies inside the dataset spec folder" in r.output
     r = runner.invoke(app, ["build-dataset", str(spec), "--out", str(tmp_path), "--quiet"])
     assert r.exit_code == 2 and "holds the dataset spec" in r.output
     assert tree(tmp_path) == before

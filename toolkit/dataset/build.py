@@ -106,7 +106,7 @@ class Plan:
             raise SpecError(f"output folder {out} is a file", file)
         check_sources(out, {"dataset spec": file, "scenario": self.loaded.scenario, "rule spec": self.loaded.rules,
                             "descriptors": self.loaded.descriptors, "templates": self.loaded.templates},
-                      folders={"templates": self.loaded.templates, "dataset spec": file.parent}, where=file)
+                      folders={"templates": self.loaded.templates}, where=file)
         lock = out / LOCK
         if lock.exists():
             held = self._held(lock)
@@ -140,9 +140,10 @@ class Plan:
 
 
 def check_sources(out: Path, sources: dict[str, Path], folders: dict[str, Path], where: Path) -> None:
-    """Refuse an output folder inside a source folder (the templates folder, hashed file by file,
-    would hash the dataset itself; a spec's own folder holds specs, not data) or one that holds
-    a source (the dataset is switched in whole, which would remove it)."""
+    """Refuse an output folder inside a source folder that is hashed file by file (the templates
+    folder: the manifest would hash the dataset itself) or one that holds a source (the dataset
+    is switched in whole, which would remove it). Beside a spec file is fine: the spec is hashed
+    as one file."""
     for what, folder in folders.items():
         if is_inside(out, folder):
             raise SpecError(f"output folder {out} lies inside the {what} folder {folder}: keep outputs out of "

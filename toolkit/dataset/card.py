@@ -69,10 +69,12 @@ def card_text(manifest: dict[str, Any], command: str) -> str:
     rules = sorted({r for s in splits for r in stats[s]["rules"]})
     overrides = sorted({o for s in splits for o in stats[s]["overrides"]})
     det = manifest["determinability"]
+    every = manifest.get("spec", {}).get("record", {}).get("every", 1)
+    recorded = "every decision step" if every == 1 else f"one decision step in {every} (`record.every`)"
     parts = [
         f"# {manifest['name']}\n",
         f"Built by `{command}`: BlueSky episodes flown by the rule policy, every "
-        "ownship recorded at every decision step, labelled by the compiled rule engine and rendered "
+        f"recorded ownship at {recorded}, labelled by the compiled rule engine and rendered "
         "with the declared descriptors and templates. Load with `datasets.load_from_disk(<this folder>)`.\n",
         "## Splits and labels\n",
         _table(["split", "episodes", "samples", *actions],

@@ -211,10 +211,10 @@ def test_ordinary_template_features_still_work(tmp_path, parameters):
     (tmp_path / "t" / "macros.j2").write_text("{% macro pair(a, b) %}{{ a }}/{{ b }}{% endmacro %}")
     (tmp_path / "t" / "system.j2").write_text(
         "{% import 'macros.j2' as m %}{% from 'macros.j2' import pair %}"
-        "{% for a in actions %}{{ loop.cycle('-', '+') }}{{ a | upper }}{% endfor %} {{ m.pair(1, 2) }} "
+        "{% for a in actions %}{{ loop.cycle('-', '+') }}{{ a.name | upper }}{% endfor %} {{ m.pair(1, 2) }} "
         "{{ pair('x', 'y') }} {{ parameters | dictsort | map('first') | select('eq', 'safe_distance_m') | join }} "
         "{{ '%.1f' % parameters.safe_distance_m }} {% set j = joiner(', ') %}{% for i in range(3) %}{{ j() }}{{ i }}"
-        "{% endfor %} {{ {'k': actions[0]} | tojson }} {{ 300 | describe('intruder_distance') }}")
+        "{% endfor %} {{ {'k': actions[0].name} | tojson }} {{ 300 | describe('intruder_distance') }}")
     r = load_renderer(DESCRIPTORS, tmp_path / "t", parameters)
     assert r.system == ('-ACCELERATE+HOLD-DECELERATE 1/2 x/y safe_distance_m 400.0 0, 1, 2 {"k": "accelerate"} '
                         'unsafe')
@@ -254,7 +254,7 @@ def test_hashes_skip_a_symlink_out_of_the_folder(tmp_path, parameters):
 def test_the_response_check_uses_the_given_reward_parser(tmp_path, parameters):
     shutil.copytree(TEMPLATES, tmp_path / "t")
     (tmp_path / "t" / "response.j2").write_text("{{ ('maintain' if action == 'hold' else action) | capitalize }}.")
-    with pytest.raises(SpecError, match=r"response\.j2: the response for 'hold' \('Maintain\.'\) reads back as no"):
+    with pytest.raises(SpecError, match=r"response\.j2: the response for 'hold' \('Maintain\.', an action of .*\) reads back as no"):
         load_renderer(DESCRIPTORS, tmp_path / "t", parameters)
     parser = ActionParser(r"\b(?P<action>{actions})\b", ["accelerate", "hold", "decelerate"], {"maintain": "hold"})
     assert load_renderer(DESCRIPTORS, tmp_path / "t", parameters, parser=parser).response("hold") == "Maintain."

@@ -49,7 +49,7 @@ def test_every_value_of_the_shipped_descriptors_falls_in_exactly_one_bin(descrip
 def test_any_increasing_edges_partition_the_line(edges, closed, data):
     d = Descriptor("x", "x", "m", closed, tuple(edges), tuple(map(str, edges)),
                    tuple(f"bin {k}" for k in range(len(edges) + 1)), (), None,
-                   parse("ownship.speed_mps", Scope({})), {})
+                   parse("ownship.speed_mps", Scope({})), "ownship.speed_mps", {})
     check_one_word(d, data.draw(near_edges(d)))
 
 

@@ -42,9 +42,10 @@ def test_appendix_b_record_reads_qualitatively(renderer):
     user = renderer.user_prompt(appendix_b())
     assert "next waypoint, of type Intersection, is at a long distance" in user
     assert "flying slightly above its desired speed" in user
-    assert "Intruder 1 (the closest):\n- Its distance from the ownship is safe." in user
-    assert "Intruder 2:\n- Its distance from the ownship is very safe." in user
-    assert "Time to collision: never (not closing in)." in user
+    # the record lists D02 (1074.77 m, TTC 116.05 s) before C04 (501.82 m, no TTC), as printed
+    assert "Intruder 1 (the closest):\n- Its distance from the ownship is very safe." in user
+    assert "Intruder 2:\n- Its distance from the ownship is safe." in user
+    assert "Time to collision: very long." in user and "Time to collision: never (not closing in)." in user
     assert "a moderately lower speed compared to the ownship" in user
     assert not any(ch.isdigit() for ch in user.replace("Intruder 1", "").replace("Intruder 2", ""))
     assert user.splitlines()[-1].startswith("Which action do you recommend for the ownship? Reply exactly")
@@ -56,10 +57,10 @@ def test_zero_one_or_two_intruders(renderer, n):
     assert user.count("\nIntruder ") == n
     assert ("No intruder heading to the same waypoint" in user) == (n == 0)
     assert ("(the closest)" in user) == (n == 2)
-    if n:  # the first probe intruder has a null time to collision, the second 42 s
+    if n:  # the first probe intruder has a null time to collision, the second 42 s (> 24 decisions of 1 s)
         assert "Time to collision: never (not closing in)." in user
     if n == 2:
-        assert "Time to collision: moderate." in user and "behind the ownship, on a different route" in user
+        assert "Time to collision: very long." in user and "behind the ownship, on a different route" in user
     assert "\n\n\n" not in user and not user.endswith("\n")
 
 

@@ -120,16 +120,18 @@ def _obs(given: dict) -> str:
 
 def test_rule_consistency(rewards):
     safety = rewards.funcs[rewards.names.index("safety")]
-    # near, intruder ahead on the same route at 120 m, ownship faster: near_collision_faster
-    # (accelerate) fires first, near_threat_ahead_same_route (decelerate) fires too
-    both = _obs({"ownship": {"dist_to_next_wpt_m": 300, "speed_mps": 30}, "intruders": [{"distance_m": 120,
-                                                                                          "speed_mps": 25}]})
-    # near, clear, at 40 m/s: near_clear says accelerate, the speed-limit override makes it hold
-    limit = _obs({"ownship": {"dist_to_next_wpt_m": 100, "speed_mps": 40}})
+    # near, a slower drone of another route at 120 m (the tie-break pair: near_collision_faster,
+    # accelerate, fires) and one ahead on the same route at 300 m: near_threat_ahead_same_route
+    # (decelerate) comes first in Appendix A's order and decides
+    both = _obs({"ownship": {"dist_to_next_wpt_m": 300, "speed_mps": 30},
+                 "intruders": [{"distance_m": 120, "speed_mps": 25, "same_route": False, "route_id": "R2"},
+                               {"id": "C01", "distance_m": 300}]})
+    # near, clear, at 44 m/s: near_clear says accelerate, the speed-limit override makes it hold
+    limit = _obs({"ownship": {"dist_to_next_wpt_m": 100, "speed_mps": 44}})
     comps = ["The recommended action is: Accelerate.", "The recommended action is: Decelerate.",
              "The recommended action is: Hold.", "Accelerate or hold"]
-    assert safety(completions=comps, observation=[both] * 4) == [0.5, 0.0, -0.5, -0.5]
-    #   accelerate: the rule's action; decelerate: another firing rule's (admissible); hold: no rule
+    assert safety(completions=comps, observation=[both] * 4) == [0.0, 0.5, -0.5, -0.5]
+    #   decelerate: the rule's action; accelerate: another firing rule's (admissible); hold: no rule
     assert safety(completions=comps, observation=[limit] * 4) == [-0.5, -0.5, 0.5, -0.5]
     #   accelerate: the override forbids it; decelerate: no firing rule; hold: the final action
 
@@ -175,7 +177,7 @@ def test_cli_reward():
     assert lines[0].split()[:3] == ["format", "format", f"{(29 / 38) ** 2:.4f}"]
     assert lines[1].split()[:3] == ["action", "action", "-0.5000"]
     assert lines[3].split() == ["total", f"{(29 / 38) ** 2 - 0.5:.4f}"]
-    obs = _obs({"ownship": {"dist_to_next_wpt_m": 100, "speed_mps": 40}})
+    obs = _obs({"ownship": {"dist_to_next_wpt_m": 100, "speed_mps": 44}})
     res = runner.invoke(app, ["reward", str(SPEC), "-c", T, "-t", T, "--observation", obs, "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.output)

@@ -136,7 +136,9 @@ def test_offline_table2(sft, data, tmp_path):
     assert float(rows["Rules"]["accuracy"]) == 1.0 and float(rows["Rules"]["macro_f1"]) == 1.0
     doc = json.loads((out / "offline.json").read_text())
     import datasets
-    labels = datasets.load_from_disk(str(data))["test"]["action"][:120]
+    from toolkit.evaluate.per_rule import stratified_indices
+    every = datasets.load_from_disk(str(data))["test"]["action"]
+    labels = [every[i] for i in stratified_indices(every, 120)]     # --limit: the seeded stratified sample
     for r in doc["rows"]:
         m = r["metrics"]
         assert m["samples"] == 120 and m["invalid"] == 0                 # score decoder

@@ -89,4 +89,4 @@ def test_table_formats(default_spec):
     md = runner.invoke(app, ["rules", "table", str(default_spec)]).output
     assert "| P1 |" in md and "- P1: `ownship.dist_to_next_wpt_m <= safe_distance_m`" in md
     csv = runner.invoke(app, ["rules", "table", str(default_spec), "--format", "csv"]).output
-    assert csv.splitlines()[0].endswith("rule,selected,override,action")
+    assert csv.splitlines()[0].endswith("rule,selected,override,action,cell")

@@ -67,7 +67,9 @@ def offline(models: list[str] = typer.Argument(..., help=MODELS_HELP),
             split: Optional[str] = typer.Option(None, help="split to score [default: test]"),
             decoder: Optional[str] = typer.Option(None, help="score (constrained) | generate (greedy, 10 tokens) "
                                                              "[default: score]"),
-            limit: Optional[int] = typer.Option(None, min=1, help="first N samples only"),
+            limit: Optional[int] = typer.Option(None, min=1, help="a seeded stratified sample of N samples (every "
+                                                                   "label present) instead of the whole split"),
+            seed: int = typer.Option(0, min=0, max=2**63 - 1, help="draws the --limit sample"),
             batch_size: Optional[int] = typer.Option(None, min=1, max=4096,
                                                      help="prompts per forward pass [default: 32]"),
             threads: Optional[int] = typer.Option(None, min=1, max=1024, help="torch CPU threads"),
@@ -87,7 +89,7 @@ def offline(models: list[str] = typer.Argument(..., help=MODELS_HELP),
     result = evaluate_offline(refs, data, split=_pick(split, s.split if s else None, "test"),
                               decoder=_pick(decoder, s.decoder if s else None, "score"),
                               limit=_pick(limit, s.limit if s else None, None),
-                              batch_size=_pick(batch_size, s.batch_size if s else None, 32), out=out)
+                              batch_size=_pick(batch_size, s.batch_size if s else None, 32), out=out, seed=seed)
     typer.echo(report(result))
 
 
@@ -120,6 +122,8 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
                                                         "with the most drones in the air]"),
                 executor: str = typer.Option("process", help="where episodes run: process | ray"),
                 address: Optional[str] = typer.Option(None, help="Ray cluster address (with --executor ray)"),
+                cache: bool = typer.Option(True, help="answer an LLM's repeated prompts from the exact decision "
+                                                      "cache (same results, fewer forward passes)"),
                 out: Optional[Path] = typer.Option(None, help="output folder [default: the spec's "
                                                               "output_dir/closed_loop, else out/evaluate/closed_loop]")):
     """Table 3: per scenario, episodes with LLM agents among rule-based ones: NMACs/episode (All, L-L, L-R),
@@ -152,7 +156,7 @@ def closed_loop(models: list[str] = typer.Argument(..., help=MODELS_HELP),
                                   rest_rules=rest, fallback_manifest=fallback,
                                   snapshots=snapshots and (s.snapshots if s else True), snapshot_at=at,
                                   threads=n_threads,
-                                  progress=print_progress, executor=executor, address=address)
+                                  progress=print_progress, executor=executor, address=address, cache=cache)
     typer.echo(report(result))
 
 

@@ -14,7 +14,7 @@ import typer
 from toolkit.cli import app
 from toolkit.cli.common import Param, Set, friendly, output, output_path, rule_parameters
 from toolkit.rules import EngineError, load_engine
-from toolkit.rules.analysis import MAX_CELLS, TIMEOUT_S, EncodingMismatch, NotProved, table_rows
+from toolkit.rules.analysis import MAX_CELLS, TABLE_TAIL, TIMEOUT_S, EncodingMismatch, NotProved, table_rows
 from toolkit.rules.analysis import check as check_spec, table as decision_table
 from toolkit.spec.observation import Observation, json_schema
 from toolkit.spec.source import SpecError, parse_overrides
@@ -132,8 +132,9 @@ def table(spec: Path, set_: Optional[list[str]] = Set, param: Optional[list[str]
         writer.writerows(rows)
         text = buf.getvalue()
     else:
-        names = [f"P{k + 1}" for k in range(len(header) - 4)] + header[-4:]
-        legend = "".join(f"- P{k + 1}: `{h}`\n" for k, h in enumerate(header[:-4]))
+        atoms = len(header) - len(TABLE_TAIL)
+        names = [f"P{k + 1}" for k in range(atoms)] + header[atoms:]
+        legend = "".join(f"- P{k + 1}: `{h}`\n" for k, h in enumerate(header[:atoms]))
         text = legend + "\n| " + " | ".join(names) + " |\n|" + "---|" * len(names) + "\n" + \
             "".join("| " + " | ".join(r) + " |\n" for r in rows)
     output(text, output_)

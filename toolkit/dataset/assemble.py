@@ -39,14 +39,19 @@ def split_of_episodes(episodes: list[int], fractions: dict[str, float], seed: in
 
 
 def label_and_render(raw: list[dict[str, Any]], engine, renderer,
-                     timing: dict[str, float] | None = None) -> list[dict[str, Any]]:
-    """Add action, rule id, override and both TRL prompt formats to raw rows (episode, step, ...)."""
+                     timing: dict[str, float] | None = None, cells=None) -> list[dict[str, Any]]:
+    """Add action, rule id, override, decision cell and both TRL prompt formats to raw rows
+    (episode, step, ...; `count` and `synthetic` carried over when present). `cells`: the
+    engine's CellIndex, when the caller has one."""
+    from toolkit.rules.cells import CellIndex
+
     t = time.perf_counter()
     observations = [r["observation"] for r in raw]  # dicts: both the engine and the renderer take them
     decisions = engine.decide_batch(observations)
+    cell_ids = (cells or CellIndex(engine)).ids(observations)
     t1 = time.perf_counter()
     out = []
-    for r, obs, d in zip(raw, observations, decisions):
+    for r, obs, d, cell in zip(raw, observations, decisions, cell_ids):
         text = renderer.render(obs, d.action)
         prompt = [{"role": "system", "content": text.system}, {"role": "user", "content": text.user}]
         completion = [{"role": "assistant", "content": text.response}]
@@ -54,7 +59,8 @@ def label_and_render(raw: list[dict[str, Any]], engine, renderer,
             "episode": r["episode"], "step": r["step"], "time_s": r["time_s"], "agent_id": r["agent_id"],
             "observation": json.dumps(r["observation"], sort_keys=True, separators=(",", ":")),
             "action": d.action, "rule_id": d.rule_id, "selected_action": d.selected,
-            "override_id": d.override_id, "prompt": prompt, "completion": completion,
+            "override_id": d.override_id, "cell": cell, "count": r.get("count", 1),
+            "synthetic": r.get("synthetic", False), "prompt": prompt, "completion": completion,
             "messages": prompt + completion, "target": text.response,
         })
     if timing is not None:
@@ -71,6 +77,7 @@ def features():
         "episode": Value("int32"), "step": Value("int32"), "time_s": Value("float64"),
         "agent_id": Value("string"), "observation": Value("string"), "action": Value("string"),
         "rule_id": Value("string"), "selected_action": Value("string"), "override_id": Value("string"),
+        "cell": Value("string"), "count": Value("int32"), "synthetic": Value("bool"),
         "prompt": msg, "completion": msg, "messages": msg, "target": Value("string")})
 
 

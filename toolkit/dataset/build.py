@@ -12,6 +12,7 @@ folder with a card, a manifest and copies of the inputs, and switched in with on
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
@@ -20,12 +21,15 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.dataset.assemble import SPLITS, Inputs, label_and_render, publish, split_of_episodes
+from toolkit.dataset.coverage import coverage
 from toolkit.dataset.episodes import EpisodeTask, read_shard, shard_path, simulate
+from toolkit.dataset.sampling import sample_splits
 from toolkit.files import is_inside, output_lock, sha256_file, write_atomic, write_json
 from toolkit.prompts import load_renderer
 from toolkit.rules import load_rules
 from toolkit.prompts.check import check as check_prompts
-from toolkit.rules.analysis import check
+from toolkit.rules.analysis import NotProved, check, table
+from toolkit.rules.cells import CellIndex
 from toolkit.sim.executor import default_workers, episode_seed, run_all
 from toolkit.spec.dataset import LoadedDatasetSpec, load_dataset_spec
 from toolkit.spec.manifest import MANIFEST, RuleSetup
@@ -33,6 +37,7 @@ from toolkit.spec.source import SpecError
 
 LOCK = "simulation.lock.json"
 INTERVAL = "decision_interval_s"
+TABLE_TIMEOUT_S = 900.0  # the solver's wall clock: a loaded machine must not fail a build (~17 s CPU here)
 
 
 @dataclass
@@ -88,6 +93,15 @@ class Plan:
                 "scenario's sim.decision_interval_s, or this spec's decision_interval_s); set decision_interval_s "
                 "instead")
         return {**s.rule_parameters, INTERVAL: interval}
+
+    @functools.cached_property
+    def decision_table(self):
+        """The proven cells of `toolkit rules table` (with witnesses): what coverage counts
+        against and augmentation aims at; computed once, when the rows are assembled."""
+        try:
+            return table(self.engine, timeout=TABLE_TIMEOUT_S)
+        except NotProved as exc:
+            raise SpecError(f"`toolkit rules table` could not be completed: {exc}", self.loaded.rules) from None
 
     def tasks(self, missing: list[int]) -> list[EpisodeTask]:
         s = self.loaded.spec
@@ -216,13 +230,18 @@ def assemble(plan: Plan, docs: dict[int, dict], timing: dict[str, float],
         raise SpecError(f"the build yields no samples ({s.episodes} episodes, record {s.record.model_dump()}, a "
                         f"decision every {plan.scenario.sim.decision_interval_s:g} s): nothing to write",
                         plan.loaded.file)
-    rows = label_and_render(raw, plan.engine, plan.renderer, timing)
+    cells = CellIndex(plan.engine)
+    rows = label_and_render(raw, plan.engine, plan.renderer, timing, cells=cells)
     disagree = sum(r["sim_action"] != row["action"] for r, row in zip(raw, rows))
     if disagree:
         raise RuntimeError(f"{disagree} labels differ from the actions the rule policy flew; "
                            "the engine is not deterministic for this spec")
     split = split_of_episodes(list(range(s.episodes)), s.splits.model_dump(), s.seed)
     by_split = {name: [r for r in rows if split[r["episode"]] == name] for name in SPLITS}
+    t = time.perf_counter()
+    by_split = sample_splits(by_split, s, plan.engine, plan.renderer, cells, plan.decision_table.cells,
+                             plan.loaded.source.error)
+    timing["sample_s"] = time.perf_counter() - t
     t = time.perf_counter()
     files = {"dataset_spec": sha256_file(plan.loaded.file), "rules": sha256_file(plan.loaded.rules),
              "scenario_digest": plan.scenario.digest, **plan.renderer.hashes()}
@@ -232,6 +251,7 @@ def assemble(plan: Plan, docs: dict[int, dict], timing: dict[str, float],
         "simulation": plan.simulation, "rule_parameters": plan.engine.parameters,
         "actions": [dict(a) for a in plan.engine.compiled.actions.template_data()],
         "descriptor_overrides": s.descriptor_overrides, "files": files,
+        "coverage": coverage(by_split, plan.decision_table.cells, s.coverage.min_rule_samples),
         **({"prompt_check": prompt_check} if prompt_check is not None else {})},
         Inputs(plan.rules, plan.loaded.descriptors, plan.renderer), s.output.parquet, carry=("shards", LOCK))
     timing["write_s"] = time.perf_counter() - t

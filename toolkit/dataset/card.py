@@ -7,6 +7,8 @@ from typing import Any
 
 import yaml
 
+from toolkit.dataset.coverage import card_section
+
 PACKAGES = ("bluesky-simulator", "durable-rules", "datasets", "pyarrow", "numpy", "jinja2", "pydantic")
 
 
@@ -84,6 +86,7 @@ def card_text(manifest: dict[str, Any], command: str) -> str:
         "## Rule firings\n",
         _table(["rule", *splits], [[r, *[stats[s]["rules"].get(r, 0) for s in splits]] for r in rules]
                + [[f"override: {o}", *[stats[s]["overrides"].get(o, 0) for s in splits]] for o in overrides]),
+        *(["## Coverage\n", card_section(manifest["coverage"], _table)] if manifest.get("coverage") else []),
         "## Determinability\n",
         "Samples grouped by their rendered prompt; a prompt that carries different labels elsewhere "
         "can at best be answered with its majority label. The ceiling is the highest accuracy any "

@@ -8,7 +8,9 @@ set explicitly, such as the decision interval the episodes were flown at, where 
 declares them; the seed) and, unless new descriptors are given, its descriptor overrides.
 `--set` parameters apply on top and are checked like any override (an unknown name or a
 non-finite value is an error). The result is a complete dataset written beside the target
-and switched in with one rename; an existing `--out` must be a toolkit dataset.
+and switched in with one rename; an existing `--out` must be a toolkit dataset. Rows keep
+their `count` and `synthetic` columns (the build's dedup and augmentation); the manifest has no
+coverage section, since that needs the new rules' decision table (`toolkit rules table`).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from toolkit.spec.source import SpecError
 
 RAW = ("episode", "step", "time_s", "agent_id", "observation")
 CARRIED = ("shards", "simulation.lock.json")   # a build's own files, kept when relabelling in place
+CARRIED_COLUMNS = ("count", "synthetic")       # sampling columns a relabel keeps, where the dataset has them
 
 
 def relabel(dataset: str | Path, out: str | Path | None = None, rules: str | Path | None = None,
@@ -56,8 +59,8 @@ def relabel(dataset: str | Path, out: str | Path | None = None, rules: str | Pat
     dd = load_from_disk(str(dataset))
     by_split = {}
     for split in dd:
-        raw = [{**{k: r[k] for k in RAW}, "observation": json.loads(r["observation"])}
-               for r in dd[split].select_columns(list(RAW))]
+        columns = list(RAW) + [c for c in CARRIED_COLUMNS if c in dd[split].column_names]
+        raw = [{**r, "observation": json.loads(r["observation"])} for r in dd[split].select_columns(columns)]
         by_split[split] = label_and_render(raw, engine, renderer)
     files = {k: v for k, v in m.hashes.files.items() if not (k.startswith("templates/") or k == "descriptors")}
     files.update({"rules": sha256_file(setup.path), **renderer.hashes()})

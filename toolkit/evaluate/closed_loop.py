@@ -131,6 +131,7 @@ class ModelPlan:
     decoder: str
     dtype: str
     batch_size: int
+    cache: bool = True            # LLM seats: the exact decision cache (toolkit.evaluate.cache)
 
 
 @dataclass(frozen=True)
@@ -165,8 +166,8 @@ class _Counting:
     """Wraps the LLM seats' policy: decisions, how many of each declared action, and policy wall
     time (and unparseable answers)."""
 
-    def __init__(self, inner):
-        self.inner, self.name = inner, inner.name
+    def __init__(self, inner, shadow=None):
+        self.inner, self.name, self.shadow = inner, inner.name, shadow
         for attr in ("decision_interval_s", "actions"):
             if hasattr(inner, attr):
                 setattr(self, attr, getattr(inner, attr))
@@ -185,6 +186,8 @@ class _Counting:
         self.decisions += len(observations)
         for a in out:
             self.flown[a] = self.flown.get(a, 0) + 1
+        if self.shadow is not None:   # outside the timed part: the rules' view costs the LLM nothing
+            self.shadow.record(observations, out)
         return out
 
 
@@ -224,13 +227,15 @@ def _chosen_policy(plan: ModelPlan, interval: float):
             rules = rules.model_copy(update={"path": Path(plan.rules)})
         policy = RulePolicy(load_rules(rules.with_parameters(decision_interval_s=interval)), name=plan.label)
     else:
+        from toolkit.evaluate.cache import DecisionCache
         from toolkit.evaluate.policy import LLMPolicy
         from toolkit.rewards import load_parser
 
         setup = prompt_setup(_manifest(plan))
         policy = LLMPolicy.load(plan.base, plan.adapter, renderer=setup.renderer(), parser=load_parser(plan.rewards),
                                 decoder=plan.decoder, name=plan.label, dtype=plan.dtype, batch_size=plan.batch_size,
-                                decision_interval_s=setup.rule_parameters.get("decision_interval_s"))
+                                decision_interval_s=setup.rule_parameters.get("decision_interval_s"),
+                                cache=DecisionCache() if plan.cache else None)
     _CACHE[key] = policy
     return policy
 
@@ -261,6 +266,21 @@ def rest_setup(rules: Path, dataset: LoadedManifest | None) -> RuleSetup:
                      parameters={k: v for k, v in dataset.rules.parameters.items() if k in declared})
 
 
+def _shadow(plan: ModelPlan, interval: float):
+    """For an LLM: the rules it was trained on (its manifest's spec and parameters), to count
+    where its actions differ from theirs; None for the rule policy."""
+    if plan.kind != "llm":
+        return None
+    from toolkit.evaluate.per_rule import RuleShadow
+
+    key = ("shadow", plan.label, interval)
+    if key not in _CACHE:
+        from toolkit.rules import load_rules
+
+        _CACHE[key] = load_rules(prompt_setup(_manifest(plan)).rules.with_parameters(decision_interval_s=interval))
+    return RuleShadow(_CACHE[key])
+
+
 def run_task(task: Task) -> dict[str, Any]:
     """Fly one episode; never raises: a failure comes back as a record with `error`."""
     t0 = time.perf_counter()
@@ -272,8 +292,10 @@ def run_task(task: Task) -> dict[str, Any]:
 
         scenario = _scenario(task)
         interval = scenario.sim.decision_interval_s
-        chosen = _Counting(_chosen_policy(plan, interval))
+        chosen = _Counting(_chosen_policy(plan, interval), _shadow(plan, interval))
         inner = chosen.inner
+        cache = getattr(inner, "cache", None)
+        before = cache.stats() if cache is not None else None
         if hasattr(inner, "reset_counters"):
             inner.reset_counters()
         rest = _rest_policy(task.rest_rules, interval)
@@ -289,6 +311,12 @@ def run_task(task: Task) -> dict[str, Any]:
         record["actions"] = chosen.flown   # the LLM seats' decisions per declared action
         record["policy_seconds"] = chosen.seconds
         record["invalid"] = inner.counters.invalid if hasattr(inner, "counters") else 0
+        if chosen.shadow is not None:
+            record["rule_disagreement"] = chosen.shadow.as_dict()
+        if cache is not None:
+            after = cache.stats()
+            record["cache_lookups"] = after["lookups"] - before["lookups"]
+            record["cache_hits"] = after["hits"] - before["hits"]
         record["wall_s"] = time.perf_counter() - t0
         if task.snapshot:
             try:   # a figure that fails to draw must not fail (and re-fly) the episode
@@ -345,13 +373,13 @@ def _identity(t: Task) -> dict:
 
 # -- the command -----------------------------------------------------------------------------
 def plan_models(models: list[ModelRef], decoder: str, dtype: str = "auto", batch_size: int = 64,
-                fallback_manifest: LoadedManifest | None = None) -> tuple[ModelPlan, ...]:
+                fallback_manifest: LoadedManifest | None = None, cache: bool = True) -> tuple[ModelPlan, ...]:
     plans = []
     for m in models:
         manifest = m.manifest or fallback_manifest
         plans.append(ModelPlan(m.label, m.kind, m.base, str(m.adapter) if m.adapter else None,
                                str(m.rules) if m.rules else None, str(m.rewards),
-                               str(manifest.file) if manifest else None, decoder, dtype, batch_size))
+                               str(manifest.file) if manifest else None, decoder, dtype, batch_size, cache))
     return tuple(plans)
 
 
@@ -406,11 +434,11 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
                          snapshots: bool = True, snapshot_at: float | None = None, threads: int | None = None, dtype: str = "auto",
                          batch_size: int = 64, retries: int = 1, progress: Callable[[dict], None] | None = None,
                          worker: Callable[[Task], dict] = run_task, executor: str = "process",
-                         address: str | None = None) -> ClosedLoopResult:
+                         address: str | None = None, cache: bool = True) -> ClosedLoopResult:
     check_inputs(models, scenarios, overrides or {}, episodes, llm_agents, seed, fallback_manifest, decoder,
                  rest_rules)
     llm_agents = parse_llm_agents(llm_agents)
-    plans = plan_models(models, decoder, dtype, batch_size, fallback_manifest)
+    plans = plan_models(models, decoder, dtype, batch_size, fallback_manifest, cache)
     out = Path(out) if out is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -430,7 +458,8 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
     for name in scenarios:
         stats[name] = {}
         for p in plans:
-            stats[name][p.label] = aggregate([r for r in records if r["scenario"] == name and r["model"] == p.label])
+            mine = [r for r in records if r["scenario"] == name and r["model"] == p.label]
+            stats[name][p.label] = {**aggregate(mine), **llm_summary(mine)}
     seats = CAPTION_ALL if llm_agents == ALL_AGENTS else f"{llm_agents} LLM agents per episode, the rest rule-based"
     tables = table3(stats, CAPTION.format(episodes=episodes, seats=seats))
     paired = paired_comparison(records, [p.label for p in plans], {p.label: llm_agents for p in plans}, seed)
@@ -439,6 +468,7 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
         tables["md"] += "\nFailed episodes (after a retry; left out of the means above):\n\n" + "".join(
             f"- {r['model']} / {r['scenario']} / episode {r['episode']} (seed {r['seed']}): {r['error']}\n"
             for r in failed)
+    tables["md"] += llm_notes(stats)
     tables["md"] += paired_markdown(paired)
     result = ClosedLoopResult(records, stats, tables, paired)
     if out is not None:
@@ -457,6 +487,35 @@ def evaluate_closed_loop(models: list[ModelRef], scenarios: dict[str, Path], epi
             if t.snapshot and Path(t.snapshot).is_file():
                 result.files[f"snapshot {t.scenario} {plans[t.model].label}"] = Path(t.snapshot)
     return result
+
+
+def llm_summary(records: list[dict]) -> dict[str, Any]:
+    """LLM seats over completed episodes: the decision cache's hit rate and, per deciding rule,
+    how often the LLM's action differed from the rules' (empty for the rule policy)."""
+    ok = [r for r in records if not r.get("error") and "rule_disagreement" in r]
+    if not ok:
+        return {}
+    from toolkit.evaluate.per_rule import merge_disagreements
+
+    lookups = sum(r.get("cache_lookups", 0) for r in ok)
+    hits = sum(r.get("cache_hits", 0) for r in ok)
+    return {"cache": {"lookups": lookups, "hits": hits, "hit_rate": hits / lookups if lookups else None},
+            "rule_disagreement": merge_disagreements(ok)}
+
+
+def llm_notes(stats: dict[str, dict[str, dict]]) -> str:
+    """Markdown lines under Table 3: cache hit rate and the rules the LLM departs from."""
+    lines = []
+    for scen, by in stats.items():
+        for m, st in by.items():
+            if "rule_disagreement" not in st:
+                continue
+            c = st["cache"]
+            rate = "off" if not c["lookups"] else f"{100 * c['hit_rate']:.1f}% of {c['lookups']} decisions"
+            per = ", ".join(f"{rule} {g['differed']}/{g['decisions']}" for rule, g in st["rule_disagreement"].items())
+            lines.append(f"- {scen} / {m}: decision cache hits {rate}; differed from the rules by rule: {per or '-'}")
+    return ("\nLLM seats (decision cache; actions that differ from the rules' decision, per deciding rule):\n\n"
+            + "\n".join(lines) + "\n") if lines else ""
 
 
 def _safe(label: str) -> str:

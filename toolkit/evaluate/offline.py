@@ -18,11 +18,15 @@ from typing import Any
 
 from toolkit.evaluate.models import ModelError, ModelRef, prompt_setup
 from toolkit.evaluate.metrics import classification, plot_confusions, table2
+from toolkit.evaluate.per_rule import per_rule_tables, stratified_indices
 from toolkit.files import write_atomic, write_json
 from toolkit.spec.manifest import read_manifest
 
 CAPTION = ("Performance comparison on the evaluation dataset ({split} split, {n} samples, {decoder} decoder). "
            "Accuracy, macro precision, recall and F1-score, invalid answers, all in percent (%); latency per sample.")
+
+
+PER_RULE_CAPTION = "Accuracy by the rule that labelled each sample ({split} split, {n} samples, {decoder} decoder)."
 
 
 @dataclass
@@ -32,7 +36,8 @@ class OfflineResult:
     tables: dict[str, str]
 
 
-def load_split(dataset: Path, split: str, limit: int | None):
+def load_split(dataset: Path, split: str, limit: int | None, seed: int = 0):
+    """The split, or a seeded stratified sample of `limit` rows of it (every label present)."""
     import datasets
 
     dataset = Path(dataset)
@@ -45,8 +50,13 @@ def load_split(dataset: Path, split: str, limit: int | None):
     need = {"prompt", "action", "observation"} - set(ds.column_names)
     if need:
         raise ModelError(f"the dataset {dataset} lacks the column(s) {', '.join(sorted(need))}")
+    if limit is not None and limit < 1:
+        raise ModelError(f"--limit must be at least 1 (got {limit})")
     if limit is not None and limit < len(ds):
-        ds = ds.select(range(limit))
+        try:
+            ds = ds.select(stratified_indices(ds["action"], limit, seed))
+        except ValueError as exc:
+            raise ModelError(str(exc)) from None
     if len(ds) == 0:
         raise ModelError(f"the {split} split of {dataset} is empty")
     return ds
@@ -54,13 +64,13 @@ def load_split(dataset: Path, split: str, limit: int | None):
 
 def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test", decoder: str = "score",
                      limit: int | None = None, out: Path | None = None, batch_size: int = 32,
-                     dtype: str = "auto", warn=None) -> OfflineResult:
+                     dtype: str = "auto", warn=None, seed: int = 0) -> OfflineResult:
     from toolkit.evaluate.policy import DECODERS
 
     warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
     if decoder not in DECODERS:
         raise ModelError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}")
-    ds = load_split(dataset, split, limit)        # every check before any model loads
+    ds = load_split(dataset, split, limit, seed)  # every check before any model loads
     manifest = read_manifest(dataset)
     data_setup = prompt_setup(manifest)
     data_hashes = manifest.manifest.hashes.files
@@ -85,9 +95,17 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
         metrics = classification(predicted, labels, actions.names)
         rows.append({"label": ref.label, "model": ref.describe(), "decoder": row_decoder, "metrics": metrics,
                      "latency_per_sample_s": seconds / len(labels), "seconds": seconds,
-                     "wall_s": time.perf_counter() - t0})
+                     "wall_s": time.perf_counter() - t0, "predicted": predicted})
     caption = CAPTION.format(split=split, n=len(labels), decoder=decoder)
     tables = table2(rows, caption)
+    if "rule_id" in ds.column_names:
+        per_rule = per_rule_tables(rows, ds["rule_id"], ds["cell"] if "cell" in ds.column_names else None, labels,
+                                   PER_RULE_CAPTION.format(split=split, n=len(labels), decoder=decoder))
+        tables["per_rule.md"], tables["per_rule.csv"] = per_rule["md"], per_rule["csv"]
+        for r in rows:
+            r["accuracy_by_rule"] = {k: g["accuracy"] for k, g in per_rule["by_rule"][r["label"]].items()}
+    for r in rows:
+        del r["predicted"]
     files: dict[str, Path] = {}
     if out is not None:
         out = Path(out)
@@ -95,6 +113,10 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
         for ext in ("md", "csv", "tex"):
             files[ext] = out / f"table2.{ext}"
             write_atomic(files[ext], tables[ext])
+        for name in ("per_rule.md", "per_rule.csv"):
+            if name in tables:
+                files[name] = out / name
+                write_atomic(files[name], tables[name])
         files["png"] = out / "confusion.png"
         plot_confusions(rows, files["png"])
         files["json"] = out / "offline.json"
@@ -145,7 +167,9 @@ def _llm(ref: ModelRef, ds, data_setup, decoder: str, batch_size: int, dtype: st
 
 
 def report(result: OfflineResult) -> str:
-    lines = [result.tables["md"].split("\n\nPer class")[0]]
+    lines = [f"{r['label']}: accuracy {100 * r['metrics']['accuracy']:.1f}%, macro F1 "
+             f"{100 * r['metrics']['macro']['f1']:.1f}%" for r in result.rows] + [""]
+    lines.append(result.tables["md"].split("\n\nPer class")[0])
     if result.files:
         lines.append("")
         lines += [f"wrote {p}" for p in result.files.values()]

@@ -13,6 +13,10 @@ generation prompt, and all agents of a step go through the model together:
   in one forward pass over agents x K sequences; the most likely response wins. It can never be
   unparseable.
 
+Identical prompts of a step are answered once, and with a `DecisionCache` (toolkit.evaluate.cache)
+so are prompts answered in earlier steps or episodes: both decoders are deterministic, so the
+cache changes no answer, only how many the model computes.
+
 Both decoders left-pad and pass explicit position ids, so a row of a batch sees exactly what it
 would see alone; the scorer asks the model only for the logits of the last positions (the
 responses), which keeps a 150k-token vocabulary from materialising logits for whole prompts.
@@ -24,6 +28,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
+from toolkit.evaluate.cache import DecisionCache
 from toolkit.spec.observation import Observation
 
 DECODERS = ("score", "generate")
@@ -60,7 +65,8 @@ class LLMPolicy:
 
     def __init__(self, model, tokenizer, renderer, parser, decoder: str = "score", name: str = "llm",
                  max_new_tokens: int = 10, batch_size: int = 64, decision_interval_s: float | None = None,
-                 min_new_tokens: int | None = None):
+                 min_new_tokens: int | None = None, cache: DecisionCache | None = None,
+                 model_id: tuple[str, ...] = ("model",)):
         if decoder not in DECODERS:
             raise ValueError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}")
         if tokenizer.chat_template is None:
@@ -68,6 +74,7 @@ class LLMPolicy:
         self.model, self.tokenizer, self.renderer, self.parser = model.eval(), tokenizer, renderer, parser
         self.decoder, self.name, self.max_new_tokens, self.batch_size = decoder, name, max_new_tokens, batch_size
         self.min_new_tokens = min_new_tokens   # benchmarks: force full-length answers
+        self.cache, self.model_id = cache, tuple(model_id)   # model_id: what names the weights
         if decision_interval_s is not None:
             self.decision_interval_s = float(decision_interval_s)
         self.pad_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else tokenizer.eos_token_id
@@ -98,6 +105,7 @@ class LLMPolicy:
             if merge:
                 model = model.merge_and_unload()
         model.to(device)
+        kwargs.setdefault("model_id", (str(base), str(adapter or ""), dtype))
         return cls(model, tokenizer, renderer, parser, decoder=decoder, name=name, **kwargs)
 
     # -- the Policy protocol -------------------------------------------------------------------
@@ -112,14 +120,21 @@ class LLMPolicy:
             return []
         t0 = time.perf_counter()
         keys = [tuple((m["role"], m["content"]) for m in p) for p in prompts]
-        distinct = list(dict.fromkeys(keys))        # identical prompts (common: the descriptors are
-        where = {k: i for i, k in enumerate(distinct)}   # qualitative) are answered once: exact
-        first = {}
-        for i, k in enumerate(keys):
+        first: dict[tuple, int] = {}                # identical prompts (common: the descriptors are
+        for i, k in enumerate(keys):                # qualitative) are answered once: exact
             first.setdefault(k, i)
-        unique = [list(prompts[first[k]]) for k in distinct]
+        known: dict[tuple, tuple[str | None, str | None]] = {}
+        if self.cache is not None:                  # and so are those answered in earlier steps
+            model_key = self.model_key()
+            digests = {k: self.cache.key(model_key, prompts[i]) for k, i in first.items()}
+            for k, d in digests.items():
+                hit = self.cache.get(d)
+                if hit is not None:
+                    known[k] = hit
+        todo = [k for k in first if k not in known]
+        unique = [list(prompts[first[k]]) for k in todo]
         answers: list[str | None] = []
-        texts: list[str] = []
+        texts: list[str | None] = []
         for k in range(0, len(unique), self.batch_size):
             chunk = unique[k:k + self.batch_size]
             if self.decoder == "generate":
@@ -129,8 +144,15 @@ class LLMPolicy:
             else:
                 scores = self.score(chunk)
                 answers += [self.names[max(range(len(self.names)), key=s.__getitem__)] for s in scores]
-        out = [answers[where[k]] for k in keys]
-        texts = [texts[where[k]] for k in keys] if texts else []
+                texts += [None] * len(scores)
+        for k, a, t in zip(todo, answers, texts):
+            known[k] = (a, t)
+            if self.cache is not None:
+                self.cache.put(digests[k], (a, t))
+        if self.cache is not None:
+            self.cache.count(len(prompts), len(prompts) - len(todo))
+        out = [known[k][0] for k in keys]
+        texts = [known[k][1] for k in keys] if self.decoder == "generate" else []
         dt = time.perf_counter() - t0
         c = self.counters
         c.decisions += len(prompts)
@@ -141,6 +163,14 @@ class LLMPolicy:
         c.step_sizes.append(len(prompts))
         self.last_texts = texts
         return out
+
+    def model_key(self) -> tuple:
+        """What a cached answer depends on besides the prompt: the model and adapter, the decoder
+        and, for generation, its token budget; for scoring, the declared actions' responses (the
+        candidates, in order)."""
+        budget = ((self.max_new_tokens, self.min_new_tokens) if self.decoder == "generate"
+                  else tuple((a, self.responses[a]) for a in self.names))
+        return (*self.model_id, self.decoder, *budget)
 
     def reset_counters(self) -> Counters:
         old, self.counters = self.counters, Counters()

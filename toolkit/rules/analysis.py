@@ -449,11 +449,17 @@ def table(engine: Engine, timeout: float = TIMEOUT_S, max_cells: int = MAX_CELLS
     return Analyzer(engine, timeout).table(max_cells)
 
 
+TABLE_TAIL = ["rule", "selected", "override", "action", "cell"]  # the columns after the atoms
+
+
 def table_rows(table: Table) -> tuple[list[str], list[list[str]]]:
-    header = [a.text for a in table.atoms] + ["rule", "selected", "override", "action"]
+    from toolkit.rules.cells import cell_id  # cells builds on this module
+
+    header = [a.text for a in table.atoms] + TABLE_TAIL
     mark = {True: "T", False: "F", None: "-"}
     rows = [[mark[t] for t in cell.truth] +
-            [cell.rule_id or "(none)", cell.selected or "", cell.override_id or "", cell.action or ""]
+            [cell.rule_id or "(none)", cell.selected or "", cell.override_id or "", cell.action or "",
+             cell_id(cell.truth)]
             for cell in table.cells]
     return header, rows
 

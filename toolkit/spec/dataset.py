@@ -5,7 +5,7 @@ toolkit.spec.source); the two mappings `rule_parameters` and `descriptor_overrid
 new keys, so `--set rule_parameters.safe_distance_m=500` (what `--param safe_distance_m=500`
 means) or `--set descriptor_overrides.intruder_distance.edges[1]=300` need no file edit.
 
-Bounds: at most MAX_EPISODES episodes and MAX_WORKERS workers; rule parameters are finite
+Bounds: at most MAX_EPISODES episodes and MAX_WORKERS workers, declared row counts at most MAX_ROWS; rule parameters are finite
 numbers within +-1e9 (the rule spec checks the names).
 """
 
@@ -53,6 +53,36 @@ class Output(_Strict):
     parquet: bool = True
 
 
+SPLIT_NAMES = Literal["train", "validation", "test"]
+MAX_ROWS = 10_000_000  # bound on any declared row count
+
+
+class Balance(_Strict):
+    """Per split, cap every group's share (seeded down-sampling) and lift small groups to a
+    minimum count (seeded oversampling with replacement); the cap wins where both apply."""
+
+    by: Literal["action", "rule_id", "cell"]
+    max_share: float = Field(1.0, gt=0, le=1,
+                             description="largest fraction of a split's rows one group may hold")
+    min_count: int = Field(0, ge=0, le=MAX_ROWS, description="rows a group is oversampled up to")
+    splits: list[SPLIT_NAMES] = Field(default_factory=lambda: ["train"],
+                                      description="splits balanced; an evaluation split keeps its natural mix")
+
+
+class Augment(_Strict):
+    """Synthetic rows for feasible cells a split's recorded rows never reach: recorded
+    observations perturbed (seeded) towards the cell's witness until the engine places them in it."""
+
+    cover: Literal["cells"]
+    per_cell: int = Field(ge=1, le=10_000, description="synthetic rows per unreached cell")
+    splits: list[SPLIT_NAMES] = Field(default_factory=lambda: ["train"],
+                                      description="splits augmented; test only when listed here")
+
+
+class Coverage(_Strict):
+    min_rule_samples: int = Field(0, ge=0, le=MAX_ROWS, description="rules with fewer rows are listed in the card")
+
+
 class DatasetSpec(_Strict):
     name: str
     description: str = ""
@@ -72,6 +102,11 @@ class DatasetSpec(_Strict):
     splits: Splits = Field(default_factory=Splits)
     output: Output
     workers: int = Field(0, ge=0, le=MAX_WORKERS, description="simulation processes; 0 = one per core")
+    dedup: Literal["prompt"] | None = Field(None, description="prompt: one row per distinct prompt and label, "
+                                                              "with a `count` column")
+    balance: Balance | None = None
+    augment: Augment | None = None
+    coverage: Coverage = Field(default_factory=Coverage)
 
 
 class LoadedDatasetSpec:

@@ -56,6 +56,25 @@ class Hashes(_Strict):
     files: dict[str, str] = Field(description="sha256 of every input file (and the scenario digest)")
 
 
+class SplitCoverage(_Strict):
+    """One split's coverage of the feasible decision cells and rules (toolkit.dataset.coverage)."""
+
+    cells: int = Field(ge=0, description="feasible cells with at least one row, synthetic rows included")
+    rules: int = Field(ge=0, description="feasible rules with at least one row")
+    synthetic_rows: int = Field(ge=0)
+    cells_recorded: int = Field(ge=0, description="feasible cells reached by recorded (not synthetic) rows")
+    rules_below_min: dict[str, int] = Field(description="feasible rules with fewer than min_rule_samples rows")
+
+
+class Coverage(_Strict):
+    """Coverage against the static analysis (`toolkit rules table`), written by build-dataset."""
+
+    feasible_cells: int = Field(ge=0)
+    feasible_rules: int = Field(ge=0)
+    min_rule_samples: int = Field(ge=0)
+    splits: dict[Split, SplitCoverage]
+
+
 class DatasetManifest(_Strict):
     """What a dataset folder holds and how it was made."""
 
@@ -81,6 +100,7 @@ class DatasetManifest(_Strict):
     hashes: Hashes
     versions: dict[str, str | None]
     relabelled_from: str | None = Field(None, description="content hash of the dataset it was relabelled from")
+    coverage: Coverage | None = Field(None, description="build-dataset's coverage section; none after a relabel")
 
 
 class LoadedManifest:
@@ -163,5 +183,5 @@ def rule_setup(path: str | os.PathLike, parameters: dict[str, Any], seed: int) -
     return RuleSetup(path=Path(path), parameters=parameters, seed=seed)
 
 
-__all__ = ["DatasetManifest", "Hashes", "INPUTS", "LoadedManifest", "MANIFEST", "RUN_MANIFEST", "RuleSetup", "read_manifest",
-           "rule_setup", "write_manifest"]
+__all__ = ["Coverage", "DatasetManifest", "Hashes", "INPUTS", "LoadedManifest", "MANIFEST", "RUN_MANIFEST",
+           "RuleSetup", "SplitCoverage", "read_manifest", "rule_setup", "write_manifest"]

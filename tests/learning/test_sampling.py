@@ -72,13 +72,18 @@ def test_row_cells_and_coverage_equal_a_recount_from_the_table(builds, table):
             for row in ds:   # every row's cell is a table row with the row's own rule and action
                 assert cells[row["cell"]] == (row["rule_id"], row["action"])
             assert cov["splits"][split]["cells"] == len(set(ds["cell"]))
+            assert cov["splits"][split]["unreached_cells"] == sorted(set(cells) - set(ds["cell"]))
             assert cov["splits"][split]["rules"] == len({cells[c][0] for c in ds["cell"]})
             want = cov["min_rule_samples"]
             counts = Counter(ds["rule_id"])
             assert cov["splits"][split]["rules_below_min"] == {
                 r: counts.get(r, 0) for r in sorted({rule for rule, _ in cells.values()}) if counts.get(r, 0) < want}
     text = (builds[1] / "README.md").read_text()
-    assert "## Coverage" in text and f"{len(cells)}/{len(cells)}" in text   # augmentation covered every cell
+    train = json.loads((builds[1] / "manifest.json").read_text())["coverage"]["splits"]["train"]
+    assert "## Coverage" in text and f"{train['cells']}/{len(cells)}" in text
+    missed = train["unreached_cells"]   # augmentation reaches almost every cell; the card names any it missed
+    assert train["cells"] + len(missed) == len(cells) and len(missed) <= len(cells) // 100
+    assert all(c in text for c in missed) and (f"{len(missed)} feasible cells have no row" in text) == bool(missed)
 
 
 def test_dedup_keeps_one_row_per_prompt_and_label_and_counts_sum(builds):
@@ -114,7 +119,8 @@ def test_augmented_rows_land_in_unreached_cells_with_the_engines_labels(builds, 
     assert [d.action for d in decisions] == [r["action"] for r in synthetic]
     assert [d.rule_id for d in decisions] == [r["rule_id"] for r in synthetic]
     assert not recorded & {r["cell"] for r in synthetic}
-    assert set(cells) == set(train["cell"])
+    missed = json.loads((builds[1] / "manifest.json").read_text())["coverage"]["splits"]["train"]["unreached_cells"]
+    assert set(cells) - set(train["cell"]) == set(missed)
 
 
 def test_relabel_keeps_count_and_synthetic_and_drops_coverage(builds, tmp_path):

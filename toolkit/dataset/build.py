@@ -218,6 +218,22 @@ def build(spec_path, overrides: dict[str, Any] | None = None, out: str | Path | 
     return BuildResult(plan.out, counts, len(episodes) - reused, reused, timing)
 
 
+def _simulate(plan: Plan, todo: list[int], advance, executor: str, address: str | None, retries: int) -> None:
+    """Simulate the episodes `todo`, each shard written as it arrives; fail if any failed every attempt."""
+    def store(record: dict) -> None:
+        if not record.get("error"):
+            write_atomic(shard_path(plan.shards, record["episode"]), record.pop("text"))
+            advance(record["episode"], record["rows"])
+
+    records = run_all(plan.tasks(todo), simulate, plan.workers, retries, progress=store, executor=executor,
+                      address=address, identity=lambda t: {"episode": t.episode})
+    failed = [r for r in records if r.get("error")]
+    if failed:
+        raise RuntimeError(f"{plan.out}: {len(failed)} of {len(records)} episodes failed after {retries + 1} attempts "
+                           f"(episode {failed[0]['episode']}: {failed[0]['error']}); the finished shards are kept: "
+                           "run the build again to resume")
+
+
 def assemble(plan: Plan, docs: dict[int, dict], timing: dict[str, float],
              prompt_check: dict[str, Any] | None = None) -> dict[str, int]:
     s = plan.loaded.spec

@@ -27,7 +27,8 @@ def coverage(by_split: dict[str, list[dict]], cells: list, min_rule_samples: int
             "synthetic_rows": sum(bool(r.get("synthetic")) for r in rows),
             "cells_recorded": len({r["cell"] for r in rows if not r.get("synthetic")} & feasible_cells),
             "rules_below_min": {rid: per_rule.get(rid, 0) for rid in feasible_rules
-                                if per_rule.get(rid, 0) < min_rule_samples}}
+                                if per_rule.get(rid, 0) < min_rule_samples},
+            "unreached_cells": sorted(feasible_cells - reached)}
     return out
 
 
@@ -41,6 +42,10 @@ def card_section(cov: dict[str, Any], table) -> str:
                   [[s, f"{cov['splits'][s]['cells']}/{cov['feasible_cells']}", cov["splits"][s]["cells_recorded"],
                     f"{cov['splits'][s]['rules']}/{cov['feasible_rules']}", cov["splits"][s]["synthetic_rows"]]
                    for s in splits])]
+    for s in splits:   # said, not hidden: augmentation may miss a cell its perturbations never land in
+        missed = cov["splits"][s].get("unreached_cells", [])
+        if missed:
+            text.append(f"{s}: {len(missed)} feasible cells have no row: {', '.join(missed)}.\n")
     low = sorted({r for s in splits for r in cov["splits"][s]["rules_below_min"]})
     if cov["min_rule_samples"]:
         if low:

@@ -44,7 +44,7 @@ from toolkit.rules.analysis import atoms_of, changes
 from toolkit.rules.codegen import coin_value, compile_scalar
 from toolkit.rules.engine import Engine
 from toolkit.rules.smt import (Budget, Domain, EncodingMismatch, Witnesses, coin_axioms, decision,
-                               default_observation, py_number, real)
+                               default_observation, fresh_context, py_number, real)
 from toolkit.spec.descriptors import quantity_text
 from toolkit.spec.expr import INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, Scope, parse
 from toolkit.spec.observation import Observation
@@ -453,6 +453,7 @@ class _Pair:
 def check(engine: Engine, renderer: Renderer, timeout: float = TIMEOUT_S, coin_samples: int = COIN_SAMPLES
           ) -> CheckReport:
     t0 = time.perf_counter()
+    fresh_context()   # same spec, same counterexample, whatever ran in this process before
     shown = trace(renderer)
     budget = Budget(timeout)
     pair = _Pair(engine, renderer, shown, budget)

@@ -30,7 +30,7 @@ import z3
 from toolkit.rules.codegen import coin_value
 from toolkit.rules.engine import Engine
 from toolkit.rules.smt import (Budget, Domain, EncodingMismatch, Problem, Val, Witnesses, decision,
-                               default_observation)
+                               default_observation, fresh_context)
 from toolkit.spec.expr import BOOL, Expr
 from toolkit.spec.observation import Observation
 
@@ -204,6 +204,7 @@ class Session:
     """Specs encoded over one observation domain and one solver, under one time budget."""
 
     def __init__(self, engines: list[Engine], timeout: float = TIMEOUT_S):
+        fresh_context()
         self.budget = Budget(timeout)
         self.domain = Domain()
         coin = z3.Function("coin", z3.IntSort(), z3.IntSort(), z3.BoolSort())

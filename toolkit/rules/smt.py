@@ -80,6 +80,17 @@ class Val:
 TRUE = z3.BoolVal(True)
 
 
+def fresh_context() -> None:
+    """Start a new z3 context (z3py's main context, which every term below is built in): z3's
+    search depends on the ids of the terms its context already holds, so an analysis run in a
+    process that ran one before gets other witnesses; in a fresh context the same spec always
+    gets the same ones. Terms of earlier analyses stay valid in their own context; they must
+    not be mixed with new ones (each analysis builds all of its terms after this call)."""
+    global TRUE
+    z3.z3._main_ctx = None
+    TRUE = z3.BoolVal(True)
+
+
 def real(x: float) -> z3.ArithRef:
     """An exact z3 real of a Python number (a float is a binary fraction)."""
     return z3.RealVal(Fraction(x))
@@ -370,6 +381,7 @@ class Problem:
         z3.set_param("memory_max_size", MEMORY_MB)
         self.domain, self.coin, self.coin_pairs, self.budget = domain, coin, coin_pairs, budget
         self.solver = z3.Solver()
+        self.solver.set("random_seed", 0)   # fixed, with the fresh context: same spec, same witnesses
         self.solver.add(*domain.constraints, *domain.free_strings(), *coin_axioms(coin, coin_pairs))
 
     def check(self, *query: z3.BoolRef, share: float | None = 0.25, assumptions=()) -> Outcome:

@@ -64,6 +64,8 @@ class SplitCoverage(_Strict):
     synthetic_rows: int = Field(ge=0)
     cells_recorded: int = Field(ge=0, description="feasible cells reached by recorded (not synthetic) rows")
     rules_below_min: dict[str, int] = Field(description="feasible rules with fewer than min_rule_samples rows")
+    unreached_cells: list[str] = Field(default_factory=list, max_length=100_000,
+                                       description="ids of the feasible cells no row reaches (augmentation included)")
 
 
 class Coverage(_Strict):

@@ -112,7 +112,9 @@ def test_augmented_rows_land_in_unreached_cells_with_the_engines_labels(builds, 
     train = sampled["train"]
     synthetic = [r for r in train if r["synthetic"]]
     assert synthetic and not any(sampled["test"]["synthetic"])
-    recorded = set(plain["train"]["cell"])
+    # the cells of the recorded rows that dedup kept (a merged prompt keeps its first row's cell)
+    recorded = {r["cell"] for r in train if not r["synthetic"]}
+    assert recorded <= set(plain["train"]["cell"])
     observations = [json.loads(r["observation"]) for r in synthetic]
     decisions = engine.decide_batch(observations)
     assert cells_of(engine, observations) == [r["cell"] for r in synthetic]

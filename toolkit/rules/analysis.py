@@ -30,7 +30,7 @@ import z3
 from toolkit.rules.codegen import coin_value
 from toolkit.rules.engine import Engine
 from toolkit.rules.smt import (Budget, Domain, EncodingMismatch, Problem, Val, Witnesses, decision,
-                               default_observation)
+                               default_observation, fresh_context)
 from toolkit.spec.expr import BOOL, Expr
 from toolkit.spec.observation import Observation
 
@@ -204,6 +204,7 @@ class Session:
     """Specs encoded over one observation domain and one solver, under one time budget."""
 
     def __init__(self, engines: list[Engine], timeout: float = TIMEOUT_S):
+        fresh_context()
         self.budget = Budget(timeout)
         self.domain = Domain()
         coin = z3.Function("coin", z3.IntSort(), z3.IntSort(), z3.BoolSort())
@@ -449,11 +450,17 @@ def table(engine: Engine, timeout: float = TIMEOUT_S, max_cells: int = MAX_CELLS
     return Analyzer(engine, timeout).table(max_cells)
 
 
+TABLE_TAIL = ["rule", "selected", "override", "action", "cell"]  # the columns after the atoms
+
+
 def table_rows(table: Table) -> tuple[list[str], list[list[str]]]:
-    header = [a.text for a in table.atoms] + ["rule", "selected", "override", "action"]
+    from toolkit.rules.cells import cell_id  # cells builds on this module
+
+    header = [a.text for a in table.atoms] + TABLE_TAIL
     mark = {True: "T", False: "F", None: "-"}
     rows = [[mark[t] for t in cell.truth] +
-            [cell.rule_id or "(none)", cell.selected or "", cell.override_id or "", cell.action or ""]
+            [cell.rule_id or "(none)", cell.selected or "", cell.override_id or "", cell.action or "",
+             cell_id(cell.truth)]
             for cell in table.cells]
     return header, rows
 

@@ -92,9 +92,12 @@ def test_sft_offline_and_closed_loop(data, specs, tmp_path):
     assert float(rows["Rules"]["accuracy"]) == 1.0
     assert {"keep_precision", "confusion_slow_down_invalid"} <= set(rows["Rules"])
     assert not any("hold" in k for k in rows["Rules"])
-    # the shipped rules speak another vocabulary: refused, naming both specs
-    r = runner.invoke(app, ["evaluate", "offline", "rules", "--dataset", str(data), "--limit", "8"])
-    assert r.exit_code == 2 and "deconfliction.yaml" in r.output and str(specs["renamed"]) in r.output
+    # the shipped rule spec speaks another vocabulary: refused, naming both specs (`rules` alone
+    # is the dataset's own rule set-up)
+    r = runner.invoke(app, ["evaluate", "offline", str(ROOT / "rulespecs" / "deconfliction.yaml"), "--dataset",
+                            str(data), "--limit", "8"])
+    # (the dataset's rules are its own copy of the renamed spec, inputs/rules.yaml)
+    assert r.exit_code == 2 and "deconfliction.yaml" in r.output and str(data / "inputs" / "rules.yaml") in r.output
 
     # closed loop: the tiny model in 2 seats, the renamed spec flies the rest and the Rules row
     out = tmp_path / "closed"

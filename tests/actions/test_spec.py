@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 import re
@@ -181,8 +183,8 @@ def test_rules_check_table_test_decide(specs, tmp_path, which):
     assert r.exit_code == 0 and " 0 failed" in r.output, r.output
     r = runner.invoke(app, ["rules", "table", str(spec), "--format", "csv", "--timeout", "600"])
     assert r.exit_code == 0, r.output
-    rows = [line.rsplit(",", 4)[1:] for line in r.output.strip().splitlines()[1:]]
-    assert {row[1] for row in rows} == set(names) and {row[3] for row in rows} <= set(names)
+    rows = list(csv.DictReader(io.StringIO(r.output)))
+    assert {row["selected"] for row in rows} == set(names) and {row["action"] for row in rows} <= set(names)
     obs = tmp_path / "obs.jsonl"
     cases = load_rulespec(spec).examples
     obs.write_text("".join(o.model_dump_json() + "\n" for _, o in cases))

@@ -36,7 +36,8 @@ import numpy as np
 from toolkit.rules.codegen import MISSING, batch_inputs, coin_value, compile_scalar, compile_table, scalar_inputs
 from toolkit.rules.engine import Engine, first_hits
 from toolkit.spec.expr import BOOL, INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, Expr
-from toolkit.spec.observation import ACTIONS, Intruder, Observation
+from toolkit.rules.analysis import Atom, atoms_of
+from toolkit.spec.observation import Intruder, Observation
 
 SAMPLES = 50_000
 NONNEGATIVE = {"dist_to_next_wpt_m", "distance_m", "speed_mps", "min_speed_mps", "max_speed_mps",
@@ -51,13 +52,6 @@ BASE_INTRUDER = dict(id="B01", type="generic", config="Y", lat=33.151, lon=-96.8
                      speed_mps=15.0, route_id="R1", next_wpt_id="WP1", next_wpt_type="Intersection",
                      dist_to_next_wpt_m=1500.0, last_action="hold", distance_m=500.0,
                      time_to_collision_s=60.0, same_route=True, ahead=True)
-
-
-@dataclass
-class Atom:
-    text: str
-    expr: Expr
-    override: bool = False
 
 
 @dataclass
@@ -87,33 +81,6 @@ class Analysis:
 
 
 # -- atoms --------------------------------------------------------------------------
-
-def atoms_of(engine: Engine) -> list[Atom]:
-    """Atomic predicates of the rules and overrides, with boolean features expanded."""
-    c = engine.compiled
-    found: dict[str, Atom] = {}
-
-    def walk(node: ast.AST, override: bool):
-        if isinstance(node, ast.BoolOp):
-            for v in node.values:
-                walk(v, override)
-        elif isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
-            walk(node.operand, override)
-        elif isinstance(node, ast.Name) and node.id in c.features and c.features[node.id].type == BOOL:
-            walk(c.features[node.id].tree, override)
-        elif isinstance(node, ast.Constant) or (isinstance(node, ast.Name) and node.id in ("true", "false")):
-            return
-        else:
-            text = ast.unparse(node)
-            if text not in found:
-                found[text] = Atom(text, Expr(text, node, BOOL, set()), override)
-
-    for _, e in c.rules:
-        walk(e.tree, False)
-    for _, e in c.overrides:
-        walk(e.tree, True)
-    return list(found.values())
-
 
 # -- candidate values ----------------------------------------------------------------
 
@@ -343,19 +310,19 @@ class _Truth:
         c = engine.compiled
         self.engine, self.atoms = engine, atoms
         # the selected action per first rule; a row no rule fires (index -1) reads hold
-        self.codes = np.append(engine._rule_codes, np.int8(ACTIONS.index("hold")))
+        self.codes = np.append(engine._rule_codes, np.int8(engine.actions.names.index("hold")))
         self.rule_atoms = compile_table({a.text: a.expr for a in atoms if not a.override}, c.scope, engine.seed)
         self.over_atoms = compile_table({a.text: a.expr for a in atoms if a.override}, c.override_scope, engine.seed)
 
     def __call__(self, O, I, M):
         """(T atoms, H hits, first rule, selected action codes, first override) per row."""
-        e = self.engine
+        e = engine = self.engine
         F, hits = e.evaluate(O, I, M)
         n = M.shape[1]
         H = np.stack(hits, axis=1)
         first, _ = first_hits(hits, n)
         codes = np.take(self.codes, first)
-        names = np.array(ACTIONS, dtype=object)[codes]
+        names = np.array(engine.actions.names, dtype=object)[codes]
         cols = iter(self.rule_atoms(O, I, M, e.parameters, F, {})[1])
         over_cols = iter(self.over_atoms(O, I, M, e.parameters, F, {"action_code": codes, "action": names})[1])
         T = np.stack([next(over_cols if a.override else cols) for a in self.atoms], axis=1) if self.atoms \

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from toolkit.cli import app
 from toolkit.dataset.build import Plan, prompt_verdict
 from toolkit.prompts import load_renderer
-from toolkit.prompts.check import check, trace
+from toolkit.prompts.check import check, quantity_of, trace
 from toolkit.spec.observation import Observation
 from toolkit.spec.source import SpecError
 
@@ -155,4 +155,4 @@ def test_an_edge_is_any_arithmetic_over_parameters_and_moves_with_them(tmp_path)
     assert d.edges == (15.0, 100.0) and d.points == ((15.0, "halfway"),)
     assert load_descriptors(path, {**params, "ttc_horizon_decisions": 8})["ttc"].edges == (20.0, 100.0)
     obs = Observation.model_validate({**Plan(SPEC).engine.compiled.examples[0][1].model_dump()})
-    assert d.quantity_of(obs, 0) == 116.05 and d.quantity_of(obs, 1) is None  # the engine's missing value
+    assert quantity_of(d, obs, 0) == 116.05 and quantity_of(d, obs, 1) is None  # the engine's missing value

@@ -9,6 +9,7 @@ import pytest
 from datasets import load_from_disk
 
 from toolkit.dataset.build import TABLE_TIMEOUT_S, build
+from toolkit.dataset.coverage import CARD_CELLS
 from toolkit.dataset.relabel import relabel
 from toolkit.dataset.sampling import balance, share_cap
 from toolkit.rules import load_engine
@@ -83,7 +84,11 @@ def test_row_cells_and_coverage_equal_a_recount_from_the_table(builds, table):
     assert "## Coverage" in text and f"{train['cells']}/{len(cells)}" in text
     missed = train["unreached_cells"]   # augmentation reaches almost every cell; the card names any it missed
     assert train["cells"] + len(missed) == len(cells) and len(missed) <= len(cells) // 100
-    assert all(c in text for c in missed) and (f"{len(missed)} feasible cells have no row" in text) == bool(missed)
+    assert all(c in text for c in missed[:CARD_CELLS]) and (f"{len(missed)} feasible cells have no row" in text) == bool(missed)
+    for split, c in json.loads((builds[1] / "manifest.json").read_text())["coverage"]["splits"].items():   # a long list is cut in the card, never in the manifest
+        if len(c["unreached_cells"]) > CARD_CELLS:
+            assert f"and {len(c['unreached_cells']) - CARD_CELLS} more" in text
+            assert c["unreached_cells"][CARD_CELLS] not in text
 
 
 def test_dedup_keeps_one_row_per_prompt_and_label_and_counts_sum(builds):

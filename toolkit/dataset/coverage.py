@@ -6,6 +6,8 @@ from __future__ import annotations
 from collections import Counter
 from typing import Any
 
+CARD_CELLS = 24   # unreached cell ids the card names per split; the manifest lists them all
+
 
 def coverage(by_split: dict[str, list[dict]], cells: list, min_rule_samples: int) -> dict[str, Any]:
     """Per split: cells and rules with at least one row (synthetic rows included, and counted
@@ -45,7 +47,10 @@ def card_section(cov: dict[str, Any], table) -> str:
     for s in splits:   # said, not hidden: augmentation may miss a cell its perturbations never land in
         missed = cov["splits"][s].get("unreached_cells", [])
         if missed:
-            text.append(f"{s}: {len(missed)} feasible cells have no row: {', '.join(missed)}.\n")
+            shown = ", ".join(missed[:CARD_CELLS])
+            more = (f", and {len(missed) - CARD_CELLS} more (all in manifest.json, "
+                    f"`coverage.splits.{s}.unreached_cells`)" if len(missed) > CARD_CELLS else "")
+            text.append(f"{s}: {len(missed)} feasible cells have no row: {shown}{more}.\n")
     low = sorted({r for s in splits for r in cov["splits"][s]["rules_below_min"]})
     if cov["min_rule_samples"]:
         if low:
@@ -57,4 +62,4 @@ def card_section(cov: dict[str, Any], table) -> str:
     return "\n".join(text)
 
 
-__all__ = ["card_section", "coverage"]
+__all__ = ["CARD_CELLS", "card_section", "coverage"]

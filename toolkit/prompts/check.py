@@ -41,11 +41,11 @@ import z3
 from toolkit.prompts.probes import probes
 from toolkit.prompts.renderer import Renderer
 from toolkit.rules.analysis import atoms_of, changes
-from toolkit.rules.codegen import coin_value, compile_scalar
+from toolkit.rules.codegen import coin_value, compile_scalar, scalar_inputs
 from toolkit.rules.engine import Engine
 from toolkit.rules.smt import (Budget, Domain, EncodingMismatch, Witnesses, coin_axioms, decision,
                                default_observation, fresh_context, py_number, real)
-from toolkit.spec.descriptors import quantity_text
+from toolkit.spec.descriptors import QUANTITY_SLOT, Descriptor, quantity_text
 from toolkit.spec.expr import INTRUDER_TYPES, MAX_INTRUDERS, NUM, OWNSHIP_TYPES, Scope, parse
 from toolkit.spec.observation import Observation
 from toolkit.spec.source import SpecError
@@ -224,6 +224,23 @@ def _variants(seed: int = 0) -> list[Observation]:
     return out
 
 
+_QUANTITIES: dict[tuple, Any] = {}   # compiled quantities, by descriptor name, text and parameters
+
+
+def quantity_of(descriptor: Descriptor, observation, slot: int | None = None) -> float | None:
+    """A descriptor's quantity on an observation (a dict or Observation), about intruder
+    `slot`; None when missing (an absent intruder, a null field), as the rule engine computes
+    it: what a template must pass to describe()."""
+    key = (descriptor.name, descriptor.expanded, tuple(sorted(descriptor.parameters.items())))
+    if key not in _QUANTITIES:
+        _QUANTITIES[key] = compile_scalar({"q": descriptor.expr}, Scope(descriptor.parameters), 0)["q"]
+    own, intruders = scalar_inputs(observation)
+    if slot is not None:   # the quantity's `intruder` is compiled as intruders[QUANTITY_SLOT]
+        intruders = (*intruders[:QUANTITY_SLOT], intruders[slot], *intruders[QUANTITY_SLOT + 1:])
+    x = _QUANTITIES[key](own, intruders, descriptor.parameters, {}, {})
+    return None if x != x else x
+
+
 def trace(renderer: Renderer) -> Shown:
     """Render the user template on access-tracking data (the probes and seeded variants) and
     collect what it shows; a describe call whose value is not its descriptor's quantity, or that
@@ -261,7 +278,7 @@ def trace(renderer: Renderer) -> Shown:
                                 f"{' and '.join(map(str, slots))}; a descriptor describes one intruder", where)
             slot = slots[0] if slots else None
             d = renderer.descriptors[name]
-            expected = d.quantity_of(obs, slot)
+            expected = quantity_of(d, obs, slot)
             got = None if value is None else float(value)
             if got != expected:
                 about = "the ownship" if slot is None else f"intruders[{slot}]"

@@ -3,9 +3,9 @@
 The prompts show words, not numbers, so a model can follow the rules only as far as the
 words carry the rules' thresholds. A descriptor is therefore written in the rule condition
 language itself (toolkit.spec.expr: the same parser, typed checks and three-valued missing
-values, compiled by toolkit.rules.codegen): its `quantity` is a number expression over
+values; `toolkit prompts check` compiles it with toolkit.rules.codegen): its `quantity` is a number expression over
 `ownship`, one `intruder` and the rule parameters, and each edge and point is a number
-expression over the parameters alone (`safe_distance_m`, `ttc_horizon_decisions *
+arithmetic over the parameters alone (`safe_distance_m`, `ttc_horizon_decisions *
 decision_interval_s`), so edges move with the parameters and `toolkit prompts check` can
 reason about the very quantity a template describes. Loading checks everything that would
 make a value's word ambiguous or undefined, naming the file, line and field. Finite,
@@ -28,9 +28,8 @@ from typing import Annotated, Any, ClassVar, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from toolkit.files import sha256_text
-from toolkit.rules.codegen import compile_scalar, scalar_inputs
 from toolkit.spec.actions import default_action_set
-from toolkit.spec.expr import INTRUDER, NUM, Expr, ExprError, Scope, parse
+from toolkit.spec.expr import ARITH, INTRUDER, NUM, Expr, ExprError, Scope, parse
 from toolkit.spec.source import Source, read_yaml, set_overrides, validate
 
 Label = Annotated[str, Field(min_length=1)]
@@ -94,19 +93,6 @@ class Descriptor:
     expr: Expr = field(compare=False, repr=False)                 # the quantity about intruders[QUANTITY_SLOT]
     expanded: str = field(compare=False, repr=False)  # the quantity about `intruder`, next_speed(...) written out
     parameters: dict[str, float] = field(compare=False, repr=False)
-
-    def __post_init__(self):
-        fn = compile_scalar({self.name: self.expr}, Scope(self.parameters), 0)[self.name]
-        object.__setattr__(self, "_fn", fn)
-
-    def quantity_of(self, observation, slot: int | None = None) -> float | None:
-        """The quantity on an observation (a dict or Observation), about intruder `slot`; None
-        when missing (an absent intruder, a null field), as the rule engine computes it."""
-        own, intruders = scalar_inputs(observation)
-        if slot is not None:
-            intruders = (intruders[slot],) + intruders[1:]  # QUANTITY_SLOT is 0
-        x = self._fn(own, intruders, self.parameters, {}, {})
-        return None if x != x else x
 
     def _check(self, value: Any) -> None:
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -212,8 +198,7 @@ def _expression(source: Source, loc: tuple, text: str, scope: Scope) -> Expr:
 
 
 def _constant(source: Source, loc: tuple, value: float | str, parameters: dict[str, float]) -> float:
-    """An edge or point: a finite number, or a number expression over the rule parameters,
-    evaluated by the rule engine's compiled code."""
+    """An edge or point: a finite number, or an arithmetic expression over the rule parameters."""
     if not isinstance(value, str):
         if not math.isfinite(value):
             raise source.error(loc, f"must be finite, got {value!r}")
@@ -230,12 +215,41 @@ def _constant(source: Source, loc: tuple, value: float | str, parameters: dict[s
     if any(isinstance(n, (ast.Attribute, ast.Subscript, ast.Call)) for n in ast.walk(e.tree)):
         raise source.error(loc, f"an edge or point is a number expression over rule parameters, "
                                 f"not over the observation: {value!r}")
-    x = compile_scalar({"edge": e}, scope, 0)["edge"]({}, (), parameters, {}, {})
+    if not all(isinstance(n, ARITHMETIC_NODES) or type(n) in ARITH for n in ast.walk(e.tree)):
+        raise source.error(loc, f"an edge or point is arithmetic (numbers, rule parameters, + - * /), "
+                                f"no conditions: {value!r}")
+    x = _arithmetic(e.tree, parameters)
     if not (isinstance(x, (int, float)) and math.isfinite(x)):
         raise source.error(loc, f"{value!r} is not a finite number (it evaluates to {x!r})")
     if not abs(x) <= EDGE_BOUND:
         raise source.error(loc, f"{value} = {x:g} is outside +-{EDGE_BOUND:g}")
     return float(x)
+
+
+ARITHMETIC_NODES = (ast.BinOp, ast.UnaryOp, ast.USub, ast.UAdd, ast.Constant, ast.Name, ast.Load)
+
+
+def _arithmetic(node: ast.AST, parameters: dict[str, float]) -> float:
+    """A checked edge expression (numbers, parameter names, + - * /, signs) evaluated with the
+    rule language's semantics, where division by zero is missing (NaN, refused by the caller).
+    Walked here, not compiled, so that a spec model needs no compiler; the parser bounds the
+    depth."""
+    if isinstance(node, ast.Constant):
+        try:
+            return float(node.value)
+        except OverflowError:   # an integer literal beyond any float: refused as not finite
+            return math.inf
+    if isinstance(node, ast.Name):
+        return float(parameters[node.id])
+    if isinstance(node, ast.UnaryOp):
+        x = _arithmetic(node.operand, parameters)
+        return -x if isinstance(node.op, ast.USub) else x
+    if isinstance(node, ast.BinOp) and type(node.op) in ARITH:
+        a, b = _arithmetic(node.left, parameters), _arithmetic(node.right, parameters)
+        if isinstance(node.op, ast.Div):
+            return math.nan if b == 0 else a / b
+        return a + b if isinstance(node.op, ast.Add) else a - b if isinstance(node.op, ast.Sub) else a * b
+    raise AssertionError(f"unchecked edge node {type(node).__name__}")   # refused by _constant
 
 
 def _key(point: float | str) -> float | int | str:

@@ -296,3 +296,20 @@ def test_limits_hold_for_the_address_space_used_above():
     done = subprocess.run([sys.executable, "-c", "import resource; resource.setrlimit(resource.RLIMIT_AS, "
                            "(2 << 30, 2 << 30)); b = bytearray(3 << 30)"], capture_output=True, text=True, timeout=60)
     assert done.returncode != 0 and "MemoryError" in done.stderr
+
+
+@pytest.mark.parametrize("args, says", [
+    (["build-dataset", "--bogus"], "error: toolkit build-dataset: No such option: --bogus"),
+    (["evaluate", "offline", "rules", "--limit", "abc"],
+     "error: toolkit evaluate offline: Invalid value for '--limit': Input should be a valid integer"),
+    (["evaluate", "offline", "rules", "--limit", "0"], "error: toolkit evaluate offline: Invalid value for '--limit'"),
+    (["rules", "decide"], "error: toolkit rules decide: Missing argument 'spec'"),
+])
+def test_command_line_usage_errors_are_one_line(tmp_path, args, says):
+    """The command line's own errors (typer/click parsing) read as every other bad input: one
+    `error:` line on stderr, exit 2, no framed box, nothing written."""
+    done = subprocess.run([sys.executable, "-m", "toolkit.cli", *args], capture_output=True, text=True, timeout=120,
+                          cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith(says) and done.stderr.count("\n") == 1, done.stderr
+    assert "╭" not in done.stderr + done.stdout and not list(tmp_path.iterdir())

@@ -18,7 +18,7 @@ import yaml
 from toolkit.files import write_atomic, write_json
 from toolkit.spec.experiment import LoadedExperiment, check_keys
 from toolkit.spec.manifest import INPUTS, MANIFEST, RUN_MANIFEST, LoadedManifest, read_manifest
-from toolkit.spec.source import SpecError
+from toolkit.spec.source import SpecError, read_yaml
 
 RESERVED = {
     "output_dir": "set output_dir at the top level of the experiment, not under trainer",
@@ -191,7 +191,7 @@ def check_output_dir(loaded: LoadedExperiment) -> None:
     previous = out / "experiment.yaml"
     if not (loaded.exp.resume and out.is_dir() and previous.is_file() and get_last_checkpoint(str(out))):
         return
-    old = yaml.safe_load(previous.read_text()) or {}
+    old = read_yaml(previous).data or {}   # the run folder may be someone else's: the bounded loader
     new = loaded.resolved()
     for key in ("stage", "model", "lora", "dataset"):
         if old.get(key) != new.get(key):

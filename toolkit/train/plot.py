@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Sequence
 
 from toolkit.files import write_atomic
+from toolkit.spec.source import SpecError, read_yaml
 
 
 def read_history(run: str | os.PathLike) -> tuple[str, list[dict]]:
@@ -47,11 +48,10 @@ def _smooth(y: list[float], k: int) -> list[float]:
 def _weights(run: Path) -> dict[str, float]:
     """Component name -> weight, from the run's copy of its reward spec and TRL config."""
     try:
-        import yaml
-        names = [c["name"] for c in yaml.safe_load((run / "rewards.yaml").read_text())["components"]]
+        names = [c["name"] for c in read_yaml(run / "rewards.yaml").data["components"]]
         weights = json.loads((run / "trainer_config.json").read_text())["reward_weights"]
         return dict(zip(names, weights)) if weights and len(weights) == len(names) else {}
-    except (OSError, KeyError, TypeError, ValueError):
+    except (OSError, KeyError, TypeError, ValueError, SpecError):
         return {}
 
 

@@ -30,7 +30,7 @@ lora:                              # the paper's adapter, unchanged
 trainer:
   learning_rate: 3.0e-3            # a random-initialised base learns from the adapter alone: 30x the paper's 1e-4
   num_train_epochs: 1
-  max_steps: 800                   # ~1.8 epochs of out/default, ~9 min on 2 cores: 400 steps reach 0.906 of the ceiling, 800 reach 0.99
+  max_steps: 800                   # ~4.4 epochs of out/default (2,900 rows), ~13-20 min on 2 cores: validation 100%
   per_device_train_batch_size: 16
   optim: adamw_torch
   lr_scheduler_type: cosine

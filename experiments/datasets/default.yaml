@@ -1,6 +1,9 @@
 # yaml-language-server: $schema=../../schemas/dataset.json
-# The shipped default dataset: small enough to build in about a minute on 2 cores.
-# `toolkit build-dataset` (no argument) builds it into out/default.
+# The shipped default dataset: small enough to build in about two minutes on 2 cores.
+# `toolkit build-dataset` (no argument) builds it into out/default. Its declared sampling (one
+# row per distinct prompt, a synthetic row for every decision cell the training episodes never
+# reach, rules balanced in train) is what trained the tiny SFT best (README, "The measured
+# effect on the tiny SFT"); experiments/datasets/natural.yaml is the same without it.
 name: frisco-default
 description: Frisco scenario draws (4-6 routes, 20-30 drones), rule-labelled, Appendix C prompts
 scenario: ../scenarios/frisco.yaml
@@ -21,3 +24,7 @@ output:
   dir: out/default
   parquet: true
 workers: 0                     # one simulation process per core
+dedup: prompt                  # one row per distinct (prompt, label), `count` = rows it stands for
+augment: {cover: cells, per_cell: 1}                     # train only; test never unless listed
+balance: {by: rule_id, max_share: 0.3, min_count: 100}   # train only; evaluation splits keep their mix
+coverage: {min_rule_samples: 20}

@@ -21,6 +21,7 @@ from toolkit.spec.source import SpecError
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEC = ROOT / "experiments" / "datasets" / "default.yaml"
+NATURAL = ROOT / "experiments" / "datasets" / "natural.yaml"   # the default without its declared sampling
 SMALL = {"episodes": 3}
 runner = CliRunner()
 
@@ -83,20 +84,23 @@ def test_rebuild_is_byte_identical_and_parallel_equal(built, tmp_path):
 
 def test_threshold_change_changes_prompts_and_nothing_else(built, tmp_path):
     out, _ = built
-    base = load_from_disk(str(out))["train"]
-    other = tmp_path / "other"
-    # the shards are the same simulation: reuse them, only labels/prompts are re-derived
-    other.mkdir()
-    for name in ("shards", "simulation.lock.json"):
-        src = out / name
-        (other / name).symlink_to(src, target_is_directory=src.is_dir())
+    # the shards are the same simulation: reuse them, only labels/prompts are re-derived; row by
+    # row, so the natural mix (the default's dedup and balance regroup rows by their prompts)
+    plain, other = tmp_path / "plain", tmp_path / "other"
+    for folder in (plain, other):
+        folder.mkdir()
+        for name in ("shards", "simulation.lock.json"):
+            src = out / name
+            (folder / name).symlink_to(src, target_is_directory=src.is_dir())
+    build(NATURAL, SMALL, plain, workers=1, progress=False)
+    base = load_from_disk(str(plain))["train"]
     # the "unsafe"/"safe" intruder-distance edge (safe_distance_m = 400) moved down to 250 m: the
     # prompts no longer determine the labels, refused before simulating unless allowed
     moved = {**SMALL, "descriptor_overrides.intruder_distance.edges[1]": 250}
     with pytest.raises(SpecError, match="not proven to determine the labels"):
-        build(SPEC, moved, tmp_path / "refused", workers=1, progress=False)
+        build(NATURAL, moved, tmp_path / "refused", workers=1, progress=False)
     assert not (tmp_path / "refused").exists()
-    build(SPEC, moved, other, workers=1, progress=False, allow_undetermined=True)
+    build(NATURAL, moved, other, workers=1, progress=False, allow_undetermined=True)
     assert json.loads((other / "manifest.json").read_text())["prompt_check"]["status"] == "counterexample"
     assert "descriptor `intruder_distance` (quantity `intruder.distance_m`) has no edge at safe_distance_m = 400" \
         in (other / "README.md").read_text()

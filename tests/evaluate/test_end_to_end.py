@@ -137,16 +137,19 @@ def test_offline_table2(sft, data, tmp_path):
     doc = json.loads((out / "offline.json").read_text())
     import datasets
     from toolkit.evaluate.per_rule import stratified_indices
-    every = datasets.load_from_disk(str(data))["test"]["action"]
-    labels = [every[i] for i in stratified_indices(every, 120)]     # --limit: the seeded stratified sample
+    test = datasets.load_from_disk(str(data))["test"]
+    picked = stratified_indices(test["action"], 120)     # --limit: the seeded stratified sample of rows
+    weight: dict[str, int] = {}                          # the shipped default is deduplicated: rows weigh `count`
+    for i in picked:
+        weight[test[i]["action"]] = weight.get(test[i]["action"], 0) + test[i]["count"]
+    samples = sum(weight.values())
+    assert samples > 120 and doc["samples"] == samples and doc["scored_rows"] == 120
     for r in doc["rows"]:
         m = r["metrics"]
-        assert m["samples"] == 120 and m["invalid"] == 0                 # score decoder
+        assert m["samples"] == samples and m["scored_rows"] == 120 and m["invalid"] == 0   # score decoder
         confusion = m["confusion"]
-        assert sum(sum(v.values()) for v in confusion.values()) == 120
-        assert {y: sum(v.values()) for y, v in confusion.items() if sum(v.values())} == \
-            {y: labels.count(y) for y in set(labels)}
-        assert m["accuracy"] == pytest.approx(sum(confusion[a][a] for a in ACTIONS) / 120)
+        assert {y: sum(v.values()) for y, v in confusion.items() if sum(v.values())} == weight
+        assert m["accuracy"] == pytest.approx(sum(confusion[a][a] for a in ACTIONS) / samples)
         assert float(rows[r["label"]]["accuracy"]) == pytest.approx(m["accuracy"], abs=1e-5)
         assert r["latency_per_sample_s"] > 0
     assert "\\begin{tabular}" in (out / "table2.tex").read_text()
@@ -160,7 +163,10 @@ def test_offline_generate_counts_invalid(sft, data, tmp_path):
     assert result.exit_code == 0, result.output
     rows = {r["model"]: r for r in _csv(out / "table2.csv")}
     assert float(rows["Base"]["invalid_rate"]) > 0.5
-    assert int(rows["Base"]["confusion_hold_invalid"]) + int(rows["Base"]["confusion_hold_hold"]) <= 24
+    doc = json.loads((out / "offline.json").read_text())
+    confusion = doc["rows"][0]["metrics"]["confusion"]
+    assert int(rows["Base"]["confusion_hold_invalid"]) + int(rows["Base"]["confusion_hold_hold"]) <= \
+        sum(confusion["hold"].values()) and doc["scored_rows"] == 24
 
 
 # -- Table 3 and Figure 3 ------------------------------------------------------------------------

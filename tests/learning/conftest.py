@@ -1,4 +1,4 @@
-"""One small simulated dataset (3 episodes of the shipped default spec) shared by the tests here."""
+"""One small simulated dataset (3 episodes of the shipped default spec, natural mix) shared by the tests here."""
 
 import shutil
 from pathlib import Path
@@ -10,9 +10,15 @@ ROOT = Path(__file__).resolve().parents[2]
 DEFAULT = ROOT / "experiments" / "datasets" / "default.yaml"
 
 
+SAMPLING_FIELDS = ("dedup", "augment", "balance", "coverage")
+
+
 def spec_file(folder: Path, **changes) -> Path:
-    """The shipped default spec with absolute paths, 3 episodes and the given fields."""
+    """The shipped default spec with absolute paths, 3 episodes, no declared sampling (the
+    natural mix: what a test of sampling compares against) and the given fields."""
     data = yaml.safe_load(DEFAULT.read_text())
+    for key in SAMPLING_FIELDS:
+        data.pop(key, None)
     for key in ("scenario", "rules", "descriptors", "templates"):
         data[key] = str((DEFAULT.parent / data[key]).resolve())
     data.update(episodes=3, **changes)

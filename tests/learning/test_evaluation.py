@@ -132,3 +132,53 @@ def test_closed_loop_reports_cache_hits_and_rule_disagreement(base_model, plain,
     st = result.stats["A"]["Base"]
     assert st["cache"]["lookups"] == sum(r["decisions"] for r in records)
     assert "decision cache hits" in result.tables["md"] and "differed from the rules" in result.tables["md"]
+
+
+def test_weighted_metrics_equal_the_expanded_rows():
+    from toolkit.evaluate.metrics import classification
+    from toolkit.evaluate.per_rule import group_accuracy
+
+    predicted = ["hold", "accelerate", None, "decelerate", "hold"]
+    labels = ["hold", "hold", "decelerate", "decelerate", "accelerate"]
+    weights = [3, 1, 2, 5, 1]
+    expand = lambda xs: [x for x, w in zip(xs, weights) for _ in range(w)]  # noqa: E731
+    actions = ["accelerate", "hold", "decelerate"]
+    weighted = classification(predicted, labels, actions, weights)
+    plain = classification(expand(predicted), expand(labels), actions)
+    assert weighted["scored_rows"] == 5 and plain["scored_rows"] == weighted["samples"] == 12
+    strip = lambda m: {k: v for k, v in m.items() if k != "scored_rows"}  # noqa: E731
+    assert strip(weighted) == strip(plain)
+    keys = ["a", "b", "a", "c", "b"]
+    assert group_accuracy(keys, predicted, labels, weights) == group_accuracy(expand(keys), expand(predicted),
+                                                                                expand(labels))
+    with pytest.raises(ValueError):
+        classification(predicted, labels, actions, [1, 1, 0, 1, 1])
+
+
+def test_a_deduplicated_split_scores_as_the_whole_split(base_model, plain, tmp_path):
+    """`dedup: prompt` keeps one row per prompt with its `count`; scoring it weighted gives the
+    metrics of the split it came from (a deterministic decoder answers every copy alike)."""
+    from typer.testing import CliRunner
+
+    from toolkit.cli import app
+    from toolkit.dataset.build import build
+
+    from tests.learning.conftest import reuse_shards, spec_file
+
+    deduped = reuse_shards(plain, tmp_path / "dedup")
+    build(spec_file(tmp_path / "spec", dedup="prompt"), out=deduped, workers=1, progress=False)
+    assert len(load_from_disk(str(deduped))["validation"]) < len(load_from_disk(str(plain))["validation"])
+    docs = []
+    for data in (plain, deduped):
+        out = tmp_path / f"offline_{data.name}"
+        result = CliRunner().invoke(app, ["evaluate", "offline", f"Base={base_model}", "--dataset", str(data),
+                                          "--split", "validation", "--threads", "1", "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        docs.append(json.loads((out / "offline.json").read_text()))
+        docs[-1]["per_rule"] = (out / "per_rule.csv").read_text()
+    whole, weighted = docs
+    assert whole["samples"] == weighted["samples"] > weighted["scored_rows"]
+    strip = lambda m: {k: v for k, v in m.items() if k != "scored_rows"}  # noqa: E731
+    assert strip(whole["rows"][0]["metrics"]) == strip(weighted["rows"][0]["metrics"])
+    assert 0 < whole["rows"][0]["metrics"]["accuracy"] < 1   # an untrained model: a real mix of answers
+    assert whole["per_rule"] == weighted["per_rule"]

@@ -87,17 +87,22 @@ def test_row_cells_and_coverage_equal_a_recount_from_the_table(builds, table):
     assert all(c in text for c in missed[:CARD_CELLS]) and (f"{len(missed)} feasible cells have no row" in text) == bool(missed)
     for split, c in json.loads((builds[1] / "manifest.json").read_text())["coverage"]["splits"].items():   # a long list is cut in the card, never in the manifest
         if len(c["unreached_cells"]) > CARD_CELLS:
-            assert f"and {len(c['unreached_cells']) - CARD_CELLS} more" in text
-            assert c["unreached_cells"][CARD_CELLS] not in text
+            line = next(t for t in text.splitlines() if t.startswith(f"{split}: "))
+            assert f"and {len(c['unreached_cells']) - CARD_CELLS} more" in line
+            assert c["unreached_cells"][CARD_CELLS - 1] in line and c["unreached_cells"][CARD_CELLS] not in line
 
 
-def test_dedup_keeps_one_row_per_prompt_and_label_and_counts_sum(builds):
+def test_dedup_keeps_one_row_per_prompt_label_and_cell_and_counts_sum(builds):
     plain, sampled = (load_from_disk(str(f)) for f in builds[:2])
     for split in ("validation", "test"):   # not balanced nor augmented: dedup alone
-        key = lambda r: (r["prompt"][0]["content"], r["prompt"][1]["content"], r["action"])  # noqa: E731
+        key = lambda r: (r["prompt"][0]["content"], r["prompt"][1]["content"], r["action"], r["cell"])  # noqa: E731
         rows = list(sampled[split])
         assert len({key(r) for r in rows}) == len(rows)
         assert sum(r["count"] for r in rows) == len(plain[split])
+        per_cell: Counter = Counter()
+        for r in rows:
+            per_cell[r["cell"]] += r["count"]
+        assert per_cell == Counter(plain[split]["cell"])   # weighted by count, the cells recorded, exactly
         assert {key(r) for r in rows} == {key(r) for r in plain[split]}
         assert not any(sampled[split]["synthetic"])
 
@@ -170,7 +175,11 @@ def test_bad_sampling_fields_name_file_and_field(tmp_path, field, value, message
     assert str(tmp_path / "spec.yaml") in str(err.value)
 
 
-def test_shipped_sampled_spec_loads():
-    loaded = load_dataset_spec(ROOT / "experiments" / "datasets" / "sampled.yaml")
-    s = loaded.spec
+def test_the_shipped_default_declares_sampling_and_natural_is_it_without():
+    s = load_dataset_spec(ROOT / "experiments" / "datasets" / "default.yaml").spec
     assert s.dedup == "prompt" and s.augment.splits == ["train"] and s.balance.by == "rule_id"
+    assert s.balance.splits == ["train"]   # the evaluation splits keep their natural mix
+    n = load_dataset_spec(ROOT / "experiments" / "datasets" / "natural.yaml").spec
+    assert n.dedup is None and n.augment is None and n.balance is None
+    same = lambda spec: spec.model_dump(exclude={"name", "dedup", "augment", "balance", "coverage", "output"})  # noqa: E731
+    assert same(s) == same(n)

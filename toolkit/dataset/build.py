@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import json
+import shlex
 import sys
 import time
 from dataclasses import dataclass, field
@@ -57,6 +58,9 @@ class Plan:
         from toolkit.sim import load_scenario
 
         self.loaded: LoadedDatasetSpec = load_dataset_spec(spec_path, overrides)
+        self.command = " ".join(["toolkit build-dataset", shlex.quote(str(self.loaded.file)), *(
+            f"--set {shlex.quote(f'{k}={v if isinstance(v, str) else json.dumps(v)}')}"
+            for k, v in (overrides or {}).items())])   # what the card says built it: the --set included
         s = self.loaded.spec
         self.out = Path(out or s.output.dir)
         self.workers = workers or s.workers or default_workers()
@@ -262,7 +266,7 @@ def assemble(plan: Plan, docs: dict[int, dict], timing: dict[str, float],
     files = {"dataset_spec": sha256_file(plan.loaded.file), "rules": sha256_file(plan.loaded.rules),
              "scenario_digest": plan.scenario.digest, **plan.renderer.hashes()}
     publish(plan.out, by_split, {
-        "name": s.name, "command": f"toolkit build-dataset {plan.loaded.file}", "spec": plan.loaded.resolved(),
+        "name": s.name, "command": plan.command, "spec": plan.loaded.resolved(),
         "seed": s.seed, "episodes": s.episodes, "episode_splits": {str(e): name for e, name in sorted(split.items())},
         "simulation": plan.simulation, "rule_parameters": plan.engine.parameters,
         "actions": [dict(a) for a in plan.engine.compiled.actions.template_data()],

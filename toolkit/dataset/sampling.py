@@ -3,9 +3,11 @@
 Applied in that order to each split's labelled rows, after the split by episode (no sample
 moves between splits):
 
-- `dedup: prompt`: one row per distinct (prompt, label); the first row of each group stays,
-  its `count` says how many rows it stands for (counts sum to the rows before). A prompt that
-  carries two labels keeps one row per label, so the determinability ceiling stays visible.
+- `dedup: prompt`: one row per distinct (prompt, label, cell); the first row of each group
+  stays, its `count` says how many rows it stands for (counts sum to the rows before). A prompt
+  that carries two labels keeps one row per label, so the determinability ceiling stays
+  visible; one that stands for observations of two decision cells keeps one row per cell, so
+  coverage and per-cell evaluation (weighted by `count`) count exactly what was recorded.
 - `augment: {cover: cells, per_cell: N, splits}`: for every feasible cell (of the static
   analysis) that the split's rows never reach, N synthetic rows: recorded observations of that
   split with a seeded random subset of the spec's input fields set to the cell's witness values
@@ -44,10 +46,10 @@ def prompt_key(row: dict) -> str:
 
 
 def dedup(rows: list[dict]) -> list[dict]:
-    """One row per distinct (prompt, action), in first-seen order, `count` summed."""
-    kept: dict[tuple[str, str], dict] = {}
+    """One row per distinct (prompt, action, cell), in first-seen order, `count` summed."""
+    kept: dict[tuple[str, str, str], dict] = {}
     for r in rows:
-        key = (prompt_key(r), r["action"])
+        key = (prompt_key(r), r["action"], r["cell"])
         if key in kept:
             kept[key]["count"] += r["count"]
         else:

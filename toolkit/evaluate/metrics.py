@@ -13,24 +13,33 @@ import io
 import math
 from typing import Any, Iterable, Sequence
 
+from toolkit.files import write_atomic
+
 INVALID = "invalid"
 
 
 # -- Table 2 -------------------------------------------------------------------------------
-def classification(predicted: Sequence[str | None], labels: Sequence[str], actions: Sequence[str]) -> dict[str, Any]:
+def classification(predicted: Sequence[str | None], labels: Sequence[str], actions: Sequence[str],
+                   weights: Sequence[int] | None = None) -> dict[str, Any]:
     """Accuracy, per-class and macro precision/recall/F1, confusion matrix, invalid rate, over
     `actions` (the rule spec's declared actions, in order; the metrics keep them as `actions`).
 
     An unparseable answer (None) is its own confusion column and never correct (the paper's
-    criterion: a response is correct if it contains the target action)."""
-    n = len(labels)
+    criterion: a response is correct if it contains the target action). `weights`: how many
+    samples each row stands for (a deduplicated split's `count`); a deterministic decoder
+    answers every copy of a prompt alike, so the weighted metrics are those of the split
+    before deduplication."""
+    weights = [1] * len(labels) if weights is None else [int(w) for w in weights]
+    if len(weights) != len(labels) or any(w < 1 for w in weights):
+        raise ValueError("one weight of at least 1 per row is expected")
+    n = sum(weights)
     actions = list(actions)
     cols = actions + [INVALID]
     confusion = {y: {c: 0 for c in cols} for y in actions}
-    for p, y in zip(predicted, labels):
+    for p, y, w in zip(predicted, labels, weights):
         if y not in confusion or (p is not None and p not in confusion):
             raise ValueError(f"{p if y in confusion else y!r} is not one of the actions {actions}")
-        confusion[y][p if p is not None else INVALID] += 1
+        confusion[y][p if p is not None else INVALID] += w
     per_class = {}
     for a in actions:
         tp = confusion[a][a]
@@ -42,11 +51,11 @@ def classification(predicted: Sequence[str | None], labels: Sequence[str], actio
                         "support": true, "predicted": pred}
     present = [a for a in actions if per_class[a]["support"] or per_class[a]["predicted"]] or actions
     macro = {m: sum(per_class[a][m] for a in present) / len(present) for m in ("precision", "recall", "f1")}
-    correct = sum(p == y for p, y in zip(predicted, labels))
-    return {"samples": n, "actions": actions, "accuracy": correct / n if n else 0.0, "macro": macro, "macro_over": present,
-            "per_class": per_class, "confusion": confusion,
-            "invalid": sum(p is None for p in predicted), "invalid_rate": (sum(p is None for p in predicted) / n)
-            if n else 0.0}
+    correct = sum(confusion[a][a] for a in actions)
+    invalid = sum(confusion[a][INVALID] for a in actions)
+    return {"samples": n, "scored_rows": len(labels), "actions": actions, "accuracy": correct / n if n else 0.0,
+            "macro": macro, "macro_over": present, "per_class": per_class, "confusion": confusion,
+            "invalid": invalid, "invalid_rate": invalid / n if n else 0.0}
 
 
 T2_COLUMNS = [("accuracy", "Accuracy", max), ("precision", "Precision", max), ("recall", "Recall", max),
@@ -156,8 +165,10 @@ def plot_confusions(rows: list[dict], path) -> None:
         ax.set_ylabel("label")
         ax.set_title(f"{r['label']} ({r['decoder']}): acc {100 * r['metrics']['accuracy']:.0f}%", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
     plt.close(fig)
+    write_atomic(path, buf.getvalue())
 
 
 # -- Table 3 -------------------------------------------------------------------------------

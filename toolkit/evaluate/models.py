@@ -99,7 +99,9 @@ def _from_run(run: Path, ref: ModelRef, stage: str | None) -> None:
     adapter = run / (info.get("adapter") or "adapter")
     if not (adapter / "adapter_config.json").is_file():
         raise ModelError(f"{ref.item}: the run {run} has no saved adapter at {adapter} (training did not finish?)")
-    ref.base, ref.adapter = str(info["base_model"]), adapter
+    base = str(info["base_model"])
+    inside = run / base   # a base built into the run is named relative to it (run.json)
+    ref.base, ref.adapter = (str(inside) if not Path(base).is_absolute() and inside.is_dir() else base), adapter
     ref.manifest = _run_manifest(run)
     rewards = _run_rewards(run)   # the run's rewards.yaml copy names its rule spec relatively: use the original
     if rewards is not None:
@@ -145,7 +147,10 @@ def check_adapter_base(adapter: Path, base: str) -> None:
     if cfg is None:
         raise ModelError(f"{adapter} is not a LoRA adapter folder (no adapter_config.json)")
     trained_on = cfg.get("base_model_name_or_path")
-    if trained_on and not _same_base(str(trained_on), str(base)):
+    moved = (trained_on and not Path(os.path.expanduser(str(trained_on))).exists()
+             and Path(base).parent.resolve() == Path(adapter).parent.resolve()
+             and (Path(base) / "tiny_build.json").is_file())   # a run folder, its base built inside, moved whole
+    if trained_on and not moved and not _same_base(str(trained_on), str(base)):
         raise ModelError(f"the adapter {adapter} was trained on the base model {trained_on!r}, not on {base!r} "
                          f"(adapter_config.json base_model_name_or_path); give its own base")
 

@@ -18,15 +18,16 @@ from typing import Any
 
 from toolkit.evaluate.models import ModelError, ModelRef, prompt_setup
 from toolkit.evaluate.metrics import classification, plot_confusions, table2
-from toolkit.evaluate.per_rule import per_rule_tables, stratified_indices
+from toolkit.evaluate.per_rule import per_rule_tables, plot_per_rule, stratified_indices
 from toolkit.files import write_atomic, write_json
 from toolkit.spec.manifest import read_manifest
 
-CAPTION = ("Performance comparison on the evaluation dataset ({split} split, {n} samples, {decoder} decoder). "
+CAPTION = ("Performance comparison on the evaluation dataset ({split} split, {n} samples{distinct}, {decoder} decoder). "
            "Accuracy, macro precision, recall and F1-score, invalid answers, all in percent (%); latency per sample.")
 
 
-PER_RULE_CAPTION = "Accuracy by the rule that labelled each sample ({split} split, {n} samples, {decoder} decoder)."
+PER_RULE_CAPTION = "Accuracy by the rule that labelled each sample ({split} split, {n} samples{distinct}, {decoder} decoder)."
+DISTINCT = " in {rows} deduplicated rows, each weighted by its count"   # a deduplicated split (`dedup: prompt`)
 
 
 @dataclass
@@ -82,6 +83,9 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
             warn(f"{ref.label} was trained on other prompt files than {dataset} was rendered with "
                  f"({', '.join(diff)} differ): its answers are to prompts it never saw the like of")
     labels = list(ds["action"])
+    weights = list(ds["count"]) if "count" in ds.column_names else None   # deduplicated: rows stand for `count` samples
+    samples = sum(weights) if weights is not None else len(labels)
+    distinct = DISTINCT.format(rows=len(labels)) if samples != len(labels) else ""
     actions = _vocabulary(models, data_setup)
     rows = []
     for ref in models:
@@ -92,15 +96,16 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
         else:
             predicted, seconds = _llm(ref, ds, data_setup, decoder, batch_size, dtype)
             row_decoder = decoder
-        metrics = classification(predicted, labels, actions.names)
+        metrics = classification(predicted, labels, actions.names, weights)
         rows.append({"label": ref.label, "model": ref.describe(), "decoder": row_decoder, "metrics": metrics,
                      "latency_per_sample_s": seconds / len(labels), "seconds": seconds,
                      "wall_s": time.perf_counter() - t0, "predicted": predicted})
-    caption = CAPTION.format(split=split, n=len(labels), decoder=decoder)
+    caption = CAPTION.format(split=split, n=samples, distinct=distinct, decoder=decoder)
     tables = table2(rows, caption)
     if "rule_id" in ds.column_names:
         per_rule = per_rule_tables(rows, ds["rule_id"], ds["cell"] if "cell" in ds.column_names else None, labels,
-                                   PER_RULE_CAPTION.format(split=split, n=len(labels), decoder=decoder))
+                                   PER_RULE_CAPTION.format(split=split, n=samples, distinct=distinct, decoder=decoder),
+                                   weights)
         tables["per_rule.md"], tables["per_rule.csv"] = per_rule["md"], per_rule["csv"]
         for r in rows:
             r["accuracy_by_rule"] = {k: g["accuracy"] for k, g in per_rule["by_rule"][r["label"]].items()}
@@ -117,10 +122,13 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
             if name in tables:
                 files[name] = out / name
                 write_atomic(files[name], tables[name])
+        if "per_rule.md" in tables:
+            files["per_rule.png"] = out / "per_rule.png"
+            plot_per_rule(per_rule["by_rule"], tables["per_rule.md"].splitlines()[0], files["per_rule.png"])
         files["png"] = out / "confusion.png"
         plot_confusions(rows, files["png"])
         files["json"] = out / "offline.json"
-        write_json(files["json"], {"dataset": str(dataset), "split": split, "samples": len(labels),
+        write_json(files["json"], {"dataset": str(dataset), "split": split, "samples": samples, "scored_rows": len(labels),
                                    "decoder": decoder, "rows": rows})
     return OfflineResult(rows, files, tables)
 

@@ -15,6 +15,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from toolkit.files import write_atomic
+
 
 def stratified_indices(labels: Sequence[str], limit: int, seed: int = 0) -> list[int]:
     """`limit` row indices drawn without replacement, every label present (one row each first,
@@ -42,25 +44,27 @@ def stratified_indices(labels: Sequence[str], limit: int, seed: int = 0) -> list
     return sorted(picked)
 
 
-def group_accuracy(keys: Sequence[str], predicted: Sequence[str | None], labels: Sequence[str]) -> dict[str, dict]:
-    """{group: {samples, correct, accuracy}} over the given group keys."""
+def group_accuracy(keys: Sequence[str], predicted: Sequence[str | None], labels: Sequence[str],
+                   weights: Sequence[int] | None = None) -> dict[str, dict]:
+    """{group: {samples, correct, accuracy}} over the given group keys; `weights`: the samples
+    each row stands for (see metrics.classification)."""
     out: dict[str, dict[str, Any]] = {}
-    for k, p, y in zip(keys, predicted, labels):
+    for k, p, y, w in zip(keys, predicted, labels, weights if weights is not None else [1] * len(labels)):
         g = out.setdefault(k, {"samples": 0, "correct": 0})
-        g["samples"] += 1
-        g["correct"] += p == y
+        g["samples"] += w
+        g["correct"] += w * (p == y)
     for g in out.values():
         g["accuracy"] = g["correct"] / g["samples"]
     return out
 
 
 def per_rule_tables(rows: list[dict], rules: Sequence[str], cells: Sequence[str] | None, labels: Sequence[str],
-                    caption: str) -> dict[str, str]:
+                    caption: str, weights: Sequence[int] | None = None) -> dict[str, str]:
     """Markdown and CSV of accuracy per rule (and per cell, with its rule) for every model row
-    (each with `label` and `predicted`)."""
+    (each with `label` and `predicted`); `weights` as in group_accuracy."""
     rule_of_cell = dict(zip(cells, rules)) if cells is not None else {}
-    by_rule = [group_accuracy(rules, r["predicted"], labels) for r in rows]
-    by_cell = [group_accuracy(cells, r["predicted"], labels) for r in rows] if cells is not None else []
+    by_rule = [group_accuracy(rules, r["predicted"], labels, weights) for r in rows]
+    by_cell = [group_accuracy(cells, r["predicted"], labels, weights) for r in rows] if cells is not None else []
     models = [r["label"] for r in rows]
     rule_keys = sorted(by_rule[0], key=lambda k: (-by_rule[0][k]["samples"], k)) if rows else []
     cell_keys = sorted(by_cell[0], key=lambda k: (rule_of_cell[k], -by_cell[0][k]["samples"], k)) if by_cell else []
@@ -85,6 +89,35 @@ def per_rule_tables(rows: list[dict], rules: Sequence[str], cells: Sequence[str]
         w.writerow(["cell", k, rule_of_cell[k], by_cell[0][k]["samples"], *[f"{t[k]['accuracy']:.6g}" for t in by_cell]])
     return {"md": "\n".join(md) + "\n", "csv": buf.getvalue(),
             "by_rule": {m: t for m, t in zip(models, by_rule)}}
+
+
+def plot_per_rule(by_rule: dict[str, dict[str, dict]], caption: str, path) -> None:
+    """Grouped bars: accuracy per deciding rule (most samples first), one bar per model, the
+    rule's sample count under its name."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    models = list(by_rule)
+    first = by_rule[models[0]] if models else {}
+    rules = sorted(first, key=lambda k: (-first[k]["samples"], k))
+    width = 0.8 / max(1, len(models))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.75 * len(rules) + 2), 4.2))
+    x = np.arange(len(rules))
+    for i, m in enumerate(models):
+        ax.bar(x + (i - (len(models) - 1) / 2) * width, [100 * by_rule[m][r]["accuracy"] for r in rules],
+               width, label=m)
+    ax.set_xticks(x, [f"{r}\n(n={first[r]['samples']})" for r in rules], rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("accuracy (%)")
+    ax.set_ylim(0, 105)
+    ax.set_title(caption, fontsize=8, wrap=True)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))   # beside the bars, never on one
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    plt.close(fig)
+    write_atomic(path, buf.getvalue())
 
 
 class RuleShadow:

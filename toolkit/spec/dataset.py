@@ -102,8 +102,8 @@ class DatasetSpec(_Strict):
     splits: Splits = Field(default_factory=Splits)
     output: Output
     workers: int = Field(0, ge=0, le=MAX_WORKERS, description="simulation processes; 0 = one per core")
-    dedup: Literal["prompt"] | None = Field(None, description="prompt: one row per distinct prompt and label, "
-                                                              "with a `count` column")
+    dedup: Literal["prompt"] | None = Field(None, description="prompt: one row per distinct prompt, label and "
+                                                              "decision cell, with a `count` column")
     balance: Balance | None = None
     augment: Augment | None = None
     coverage: Coverage = Field(default_factory=Coverage)

@@ -72,26 +72,32 @@ def score_responses(model, tokenizer, prompts: Sequence[list[dict]], responses: 
 
 
 def action_accuracy(model, tokenizer, dataset, parser, method: str = "both", batch_size: int = 32,
-                    max_new_tokens: int = 10, max_samples: int | None = None) -> dict[str, Any]:
-    """Accuracy on rows with `prompt`, `action` and `target` columns; see the module doc."""
+                    max_new_tokens: int = 10, max_samples: int | None = None,
+                    weights: list[int] | None = None) -> dict[str, Any]:
+    """Accuracy on rows with `prompt`, `action` and `target` columns; see the module doc.
+    `weights`: the samples each row stands for (a deduplicated split's `count`)."""
     was_training = model.training
     model.eval()
     if max_samples is not None and max_samples < len(dataset):
         dataset = dataset.select(range(max_samples))
     prompts, labels, targets = list(dataset["prompt"]), list(dataset["action"]), list(dataset["target"])
-    result: dict[str, Any] = {"samples": len(prompts), "labels": dict(Counter(labels))}
+    weights = [1] * len(labels) if weights is None else list(weights)[:len(labels)]
+    counted: Counter = Counter()
+    for y, w in zip(labels, weights):
+        counted[y] += w
+    result: dict[str, Any] = {"samples": sum(weights), "scored_rows": len(prompts), "labels": dict(counted)}
     try:
         if method in ("generate", "both"):
             texts = generate_texts(model, tokenizer, prompts, max_new_tokens, batch_size)
             parsed = [parser(t) for t in texts]
-            result["generate"] = _summary(parsed, labels)
+            result["generate"] = _summary(parsed, labels, weights)
             result["generate"]["examples"] = [{"completion": t, "parsed": a, "label": y}
                                               for t, a, y in list(zip(texts, parsed, labels))[:5]]
         if method in ("score", "both"):
             cands = [parser.responses(t) for t in targets]
             scores = score_responses(model, tokenizer, prompts, [list(c.values()) for c in cands], batch_size)
             picked = [list(c)[max(range(len(s)), key=s.__getitem__)] for c, s in zip(cands, scores)]
-            result["score"] = _summary(picked, labels)
+            result["score"] = _summary(picked, labels, weights)
             result["score"]["logprob_sum"] = sum(map(sum, scores))  # a fingerprint of the model's outputs
     finally:
         model.train(was_training)
@@ -99,14 +105,14 @@ def action_accuracy(model, tokenizer, dataset, parser, method: str = "both", bat
     return result
 
 
-def _summary(predicted: list[str | None], labels: list[str]) -> dict[str, Any]:
-    n = max(1, len(labels))
+def _summary(predicted: list[str | None], labels: list[str], weights: list[int]) -> dict[str, Any]:
+    n = max(1, sum(weights))
     confusion: dict[str, dict[str, int]] = {}
-    for p, y in zip(predicted, labels):
+    for p, y, w in zip(predicted, labels, weights):
         row = confusion.setdefault(y, {})
-        row[str(p)] = row.get(str(p), 0) + 1
-    return {"accuracy": sum(p == y for p, y in zip(predicted, labels)) / n,
-            "invalid_rate": sum(p is None for p in predicted) / n, "confusion": confusion}
+        row[str(p)] = row.get(str(p), 0) + w
+    return {"accuracy": sum(w * (p == y) for p, y, w in zip(predicted, labels, weights)) / n,
+            "invalid_rate": sum(w * (p is None) for p, w in zip(predicted, weights)) / n, "confusion": confusion}
 
 
 __all__ = ["action_accuracy", "generate_texts", "score_responses"]

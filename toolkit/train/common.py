@@ -241,8 +241,12 @@ def save_inputs(loaded: LoadedExperiment, config, source: str, manifest: LoadedM
             copy_rewards(Path(path), out)
         else:
             shutil.copyfile(path, out / name)
+    inside = Path(source).resolve().is_relative_to(out.resolve()) if Path(source).is_dir() else False
     write_json(out / "run.json", {"stage": loaded.exp.stage, "experiment": str(Path(loaded.file).resolve()),
-                                  "base_model": source, "adapter": "adapter", "dataset": str(data),
+                                  # a base built into the run (the tiny model) is named relative to it,
+                                  # so the run folder can be moved or copied whole
+                                  "base_model": os.path.relpath(source, out) if inside else source,
+                                  "adapter": "adapter", "dataset": str(data),
                                   "versions": versions()})
 
 

@@ -138,9 +138,10 @@ def evaluate_run(run: Run, trainer) -> dict[str, Any]:
     if ev.split is not None:
         roles = {r: run.mapping[r] for r in EVAL_ROLES}
         data = common.select(run.data[ev.split], roles)
+        counts = run.data[ev.split]["count"] if "count" in run.data[ev.split].column_names else None
         t0 = time.time()
         acc = action_accuracy(model, run.tokenizer, data, run.parser, ev.method, ev.batch_size,
-                              ev.max_new_tokens, ev.max_samples)
+                              ev.max_new_tokens, ev.max_samples, counts)
         acc["seconds"] = round(time.time() - t0, 2)
         ceiling = common.ceiling(run.manifest, ev.split)
         metrics.update({"split": ev.split, "method": ev.method, "action_accuracy": acc["accuracy"],

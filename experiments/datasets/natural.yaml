@@ -1,8 +1,9 @@
 # yaml-language-server: $schema=../../schemas/dataset.json
-# The shipped default dataset with declared sampling: one row per distinct prompt and label,
-# a synthetic row for every cell the training episodes never reach, rules balanced in train.
-# `toolkit build-dataset experiments/datasets/sampled.yaml` builds it into out/sampled.
-name: frisco-sampled
+# The shipped default dataset without its declared sampling: the rows in their natural mix (81%
+# hold, one row per recorded decision). The baseline the default's sampling is measured against
+# (README, "The measured effect on the tiny SFT").
+# `toolkit build-dataset experiments/datasets/natural.yaml` builds it into out/natural.
+name: frisco-natural
 description: Frisco scenario draws (4-6 routes, 20-30 drones), rule-labelled, Appendix C prompts
 scenario: ../scenarios/frisco.yaml
 episodes: 6
@@ -14,13 +15,11 @@ descriptor_overrides: {}
 templates: ../../templates
 record:
   configs: [X, Y]              # every ownship of both configurations
-  every: 1                     # at every decision step
+  every: 5                     # every 5th decision step (5 s at sim.yaml's 1 s interval): the
+                               # sample count of the earlier 5 s interval, so builds and CI stay
+                               # as fast; consecutive 1 s decisions are near duplicates anyway
 splits: {train: 0.7, validation: 0.15, test: 0.15}   # by episode: no episode in two splits
 output:
-  dir: out/sampled
+  dir: out/natural
   parquet: true
 workers: 0                     # one simulation process per core
-dedup: prompt
-augment: {cover: cells, per_cell: 1}
-balance: {by: rule_id, max_share: 0.3, min_count: 100}
-coverage: {min_rule_samples: 20}

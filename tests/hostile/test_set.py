@@ -13,7 +13,7 @@ from toolkit.spec.dataset import load_dataset_spec
 from toolkit.spec.descriptors import load_descriptors
 from toolkit.spec.evaluation import load_evaluation
 from toolkit.spec.experiment import load_experiment
-from toolkit.spec.rewards import load_rewardspec
+from toolkit.rewards.spec import load_rewardspec
 from toolkit.spec.rules import load_rulespec
 from toolkit.spec.scenario import load_scenario
 from toolkit.spec.source import SpecError, parse_overrides, parse_yaml, set_overrides

@@ -2,7 +2,8 @@
 
 from toolkit.rewards.compile import RewardFunction, RewardSet, compile_rewards, completion_text
 from toolkit.rewards.kinds import KINDS
-from toolkit.spec.rewards import ActionParser, load_rewardspec
+from toolkit.rewards.spec import load_rewardspec
+from toolkit.spec.rewards import ActionParser
 
 
 def load_parser(path) -> ActionParser:

@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 from toolkit.rewards.kinds import Context, Kind
 from toolkit.spec.manifest import RuleSetup
-from toolkit.spec.rewards import CompiledRewardSpec, load_rewardspec
+from toolkit.rewards.spec import CompiledRewardSpec, load_rewardspec
 
 
 def completion_text(completion: Any) -> str:

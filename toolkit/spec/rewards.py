@@ -1,7 +1,8 @@
 """The reward spec (rulespecs/rewards.yaml): an action parser and weighted reward components.
 
 The GRPO reward of the paper is r = lambda_f * r_format + lambda_a * r_action. Each term is a
-*component*: a `kind` (the code that scores one completion, see toolkit.rewards.kinds), its
+*component*: a `kind` (the code that scores one completion, see toolkit.rewards.kinds; the
+kinds' parameters are checked in toolkit.rewards.spec, where the kinds live), its
 `params` and its `weight` (the lambda, passed to TRL as `reward_weights`). A new component that
 reuses an existing kind with other parameters is a YAML edit only.
 
@@ -24,18 +25,13 @@ runs past it at scoring time is an error, never a silent "unparseable".
 
 from __future__ import annotations
 
-import os
 import re
-from pathlib import Path
 from typing import Any, ClassVar
 
 import regex
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from pydantic_core import PydanticCustomError
-
-from toolkit.spec.rules import load_rulespec
-from toolkit.spec.source import Source, SpecError, read_yaml, set_overrides, validate
 
 PARSE_TIMEOUT_S = 0.25  # per completion; the shipped pattern takes microseconds
 PROBE_CHARS = 4_000  # length of the adversarial probe texts run when the spec loads
@@ -160,85 +156,4 @@ class ActionParser:
         return out
 
 
-class CompiledRewardSpec:
-    """A validated reward spec: the parser, the rule spec path and the components (params checked)."""
-
-    def __init__(self, spec: RewardSpec, source: Source):
-        from toolkit.rewards.kinds import KINDS  # the kind registry lives with the reward code
-
-        self.spec, self.source, self.file = spec, source, source.file
-        self.rulespec_path = (Path(source.file).parent / spec.rulespec).resolve()
-        try:
-            rulespec = load_rulespec(self.rulespec_path)
-        except SpecError as exc:
-            raise source.error(("rulespec",), f"the rule spec does not load: {exc}") from None
-        self.actions = list(rulespec.actions.names)
-        declared = f"{rulespec.file} declares {', '.join(self.actions)}"
-        vocab = spec.parser.vocabulary or self.actions
-        for i, v in enumerate(vocab):
-            if v.lower() not in self.actions:
-                raise source.error(("parser", "vocabulary", i), f"{v!r} is not an action of the rule spec ({declared})")
-        unread = [a for a in self.actions if a not in {v.lower() for v in vocab}]
-        if unread:
-            raise source.error(("parser", "vocabulary"), f"the parser cannot read {', '.join(unread)}, "
-                                                         f"actions of the rule spec ({declared})")
-        for k, v in spec.parser.aliases.items():
-            if v.lower() not in self.actions:
-                raise source.error(("parser", "aliases", k), f"alias target {v!r} is not an action ({declared})")
-        if "{actions}" not in spec.parser.pattern:
-            raise source.error(("parser", "pattern"), "the pattern must contain '{actions}'")
-        try:
-            self.parser = ActionParser(spec.parser.pattern, vocab, spec.parser.aliases, source.file)
-            self.parser.probe()
-        except regex.error as exc:
-            raise source.error(("parser", "pattern"), f"not a valid regex: {exc}") from None
-        except ParserTimeout as exc:
-            raise source.error(("parser", "pattern"), str(exc)) from None
-        self.components = []
-        names = set()
-        for i, c in enumerate(spec.components):
-            if c.name in names:
-                raise source.error(("components", i, "name"), f"duplicate component name {c.name!r}")
-            names.add(c.name)
-            if c.kind not in KINDS:
-                raise source.error(("components", i, "kind"), f"unknown kind {c.kind!r} (known: {', '.join(KINDS)})")
-            kind = KINDS[c.kind]
-            sub = Source(c.params, _sub_lines(source, ("components", i, "params")), source.file)
-            try:
-                params = validate(kind.Params, sub)
-            except SpecError as exc:  # re-prefix the field with the component's path
-                field = f"components[{i}].params" + (f".{exc.field}" if exc.field else "")
-                raise SpecError(exc.message, exc.file, exc.line, field) from None
-            self.components.append((c, kind, params))
-
-    @property
-    def weights(self) -> list[float]:
-        return [float(c.weight) for c, _, _ in self.components]
-
-    @property
-    def columns(self) -> dict[str, list[str]]:
-        """Dataset columns each component reads: {column: [component names]}."""
-        out: dict[str, list[str]] = {}
-        for c, kind, _ in self.components:
-            for col in kind.columns:
-                out.setdefault(col, []).append(c.name)
-        return out
-
-
-def _sub_lines(source: Source, prefix: tuple) -> dict:
-    """The line map of a sub-mapping, re-rooted so errors inside it still name the right line."""
-    n = len(prefix)
-    lines = {loc[n:]: line for loc, line in source.lines.items() if loc[:n] == prefix}
-    lines.setdefault((), source.line(prefix))
-    return lines
-
-
-def load_rewardspec(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> CompiledRewardSpec:
-    """Read, override and check a reward spec. `--set` keys name a component first:
-    `format.weight=2`, `format.gamma=3` (a param), or a top-level field (`parser.pattern=...`)."""
-    source = read_yaml(path)
-    set_overrides(source, overrides, RewardSpec)
-    return CompiledRewardSpec(validate(RewardSpec, source), source)
-
-
-__all__ = ["ActionParser", "ParserTimeout", "CompiledRewardSpec", "ComponentSpec", "RewardSpec", "load_rewardspec"]
+__all__ = ["ActionParser", "ParserTimeout", "ComponentSpec", "RewardSpec"]

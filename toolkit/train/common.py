@@ -254,7 +254,7 @@ def copy_rewards(spec: Path, out: Path) -> None:
     """The reward spec and its rule spec, copied so that out/rewards.yaml loads on its own."""
     import re
 
-    from toolkit.spec.rewards import load_rewardspec
+    from toolkit.rewards.spec import load_rewardspec
 
     rules = load_rewardspec(spec).rulespec_path
     shutil.copyfile(rules, out / "rulespec.yaml")

@@ -83,7 +83,7 @@ def _dataset_rules(loaded: LoadedExperiment, manifest: LoadedManifest | None) ->
     """The rules the safety reward judges by: the dataset's (its rule spec copy, parameters and
     seed), which must be the rule spec the reward spec names; None without a manifest."""
     from toolkit.files import sha256_file
-    from toolkit.spec.rewards import load_rewardspec
+    from toolkit.rewards.spec import load_rewardspec
 
     if manifest is None:
         return None

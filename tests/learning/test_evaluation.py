@@ -182,3 +182,21 @@ def test_a_deduplicated_split_scores_as_the_whole_split(base_model, plain, tmp_p
     assert strip(whole["rows"][0]["metrics"]) == strip(weighted["rows"][0]["metrics"])
     assert 0 < whole["rows"][0]["metrics"]["accuracy"] < 1   # an untrained model: a real mix of answers
     assert whole["per_rule"] == weighted["per_rule"]
+
+
+@pytest.mark.parametrize("count", [0, -3, 10**12, 1.5])
+def test_a_hostile_count_column_is_one_line_before_any_model_loads(tmp_path, count):
+    import datasets
+    from typer.testing import CliRunner
+
+    from toolkit.cli import app
+
+    rows = {"prompt": [[{"role": "user", "content": "p"}]] * 3, "action": ["hold"] * 3,
+            "observation": ["{}"] * 3, "count": [1, count, 1]}
+    datasets.DatasetDict({"validation": datasets.Dataset.from_dict(rows)}).save_to_disk(str(tmp_path / "d"))
+    result = CliRunner().invoke(app, ["evaluate", "offline", "rules", "--dataset", str(tmp_path / "d"),
+                                      "--split", "validation"])
+    assert result.exit_code == 2
+    where = "0" if isinstance(count, float) else "1"   # a float column: its first value is already no count
+    assert result.output.startswith(f"error: {tmp_path / 'd'}: validation[{where}].count: expected a whole number")
+    assert result.output.count("\n") == 1

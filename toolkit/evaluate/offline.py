@@ -20,7 +20,7 @@ from toolkit.evaluate.models import ModelError, ModelRef, prompt_setup
 from toolkit.evaluate.metrics import classification, plot_confusions, table2
 from toolkit.evaluate.per_rule import per_rule_tables, plot_per_rule, stratified_indices
 from toolkit.files import write_atomic, write_json
-from toolkit.spec.manifest import read_manifest
+from toolkit.spec.manifest import read_manifest, row_weights
 
 CAPTION = ("Performance comparison on the evaluation dataset ({split} split, {n} samples{distinct}, {decoder} decoder). "
            "Accuracy, macro precision, recall and F1-score, invalid answers, all in percent (%); latency per sample.")
@@ -60,6 +60,7 @@ def load_split(dataset: Path, split: str, limit: int | None, seed: int = 0):
             raise ModelError(str(exc)) from None
     if len(ds) == 0:
         raise ModelError(f"the {split} split of {dataset} is empty")
+    row_weights(ds, split, dataset)   # a deduplicated split's weights, checked before any model loads
     return ds
 
 
@@ -83,7 +84,7 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
             warn(f"{ref.label} was trained on other prompt files than {dataset} was rendered with "
                  f"({', '.join(diff)} differ): its answers are to prompts it never saw the like of")
     labels = list(ds["action"])
-    weights = list(ds["count"]) if "count" in ds.column_names else None   # deduplicated: rows stand for `count` samples
+    weights = row_weights(ds, split, dataset)   # deduplicated: each row stands for `count` samples
     samples = sum(weights) if weights is not None else len(labels)
     distinct = DISTINCT.format(rows=len(labels)) if samples != len(labels) else ""
     actions = _vocabulary(models, data_setup)

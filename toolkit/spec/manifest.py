@@ -176,6 +176,22 @@ def _check_finite(value: Any, file: Path, loc: tuple = ()) -> None:
 
 
 
+MAX_COUNT = 10**9   # samples one deduplicated row may stand for
+
+
+def row_weights(rows, split: str, folder: str | os.PathLike) -> list[int] | None:
+    """The `count` column of a dataset split (the samples each row of a `dedup: prompt` split
+    stands for), checked: whole numbers in 1..MAX_COUNT; None when the split has no such column."""
+    if "count" not in rows.column_names:
+        return None
+    counts = list(rows["count"])
+    for i, c in enumerate(counts):
+        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= MAX_COUNT:
+            raise SpecError(f"expected a whole number of samples in 1..{MAX_COUNT:,}, got {c!r}", folder, None,
+                            f"{split}[{i}].count")
+    return counts
+
+
 def rule_setup(path: str | os.PathLike, parameters: dict[str, Any], seed: int) -> RuleSetup:
     """A RuleSetup from untrusted values (`--set`, a spec): a non-finite or non-numeric parameter
     is a one-line SpecError naming it."""
@@ -185,5 +201,6 @@ def rule_setup(path: str | os.PathLike, parameters: dict[str, Any], seed: int) -
     return RuleSetup(path=Path(path), parameters=parameters, seed=seed)
 
 
-__all__ = ["Coverage", "DatasetManifest", "Hashes", "INPUTS", "LoadedManifest", "MANIFEST", "RUN_MANIFEST",
+__all__ = ["Coverage", "DatasetManifest", "Hashes", "INPUTS", "LoadedManifest", "MANIFEST", "MAX_COUNT", "RUN_MANIFEST",
+           "row_weights",
            "RuleSetup", "SplitCoverage", "read_manifest", "rule_setup", "write_manifest"]

@@ -9,7 +9,7 @@ from typing import Any
 
 from toolkit.files import write_json
 from toolkit.spec.experiment import LoadedExperiment, load_experiment
-from toolkit.spec.manifest import LoadedManifest, RuleSetup
+from toolkit.spec.manifest import LoadedManifest, RuleSetup, row_weights
 from toolkit.train import common
 
 EVAL_ROLES = ("prompt", "action", "target")
@@ -68,6 +68,8 @@ def prepare(experiment: str | os.PathLike, overrides: dict[str, Any] | None, sta
     data, mapping = common.load_data(loaded, {**eval_roles, **roles})
     if parser is not None and "action" in mapping:
         _check_labels(loaded, data, mapping["action"], parser)
+    if exp.evaluation.split is not None:   # its weights, checked before any training
+        row_weights(data[exp.evaluation.split], exp.evaluation.split, loaded.dataset_path)
     train_map = {r: mapping[r] for r in roles}
     train = common.select(data[exp.dataset.train_split], train_map, exp.dataset.max_train_samples)
     evalset = common.select(data[exp.dataset.eval_split], train_map) if exp.dataset.eval_split else None
@@ -138,7 +140,7 @@ def evaluate_run(run: Run, trainer) -> dict[str, Any]:
     if ev.split is not None:
         roles = {r: run.mapping[r] for r in EVAL_ROLES}
         data = common.select(run.data[ev.split], roles)
-        counts = run.data[ev.split]["count"] if "count" in run.data[ev.split].column_names else None
+        counts = row_weights(run.data[ev.split], ev.split, loaded.dataset_path)
         t0 = time.time()
         acc = action_accuracy(model, run.tokenizer, data, run.parser, ev.method, ev.batch_size,
                               ev.max_new_tokens, ev.max_samples, counts)

@@ -147,14 +147,16 @@ def augment(rows: list[dict], cells: list, engine, index, per_cell: int, rng: np
             count_m = rng.random(CANDIDATES) < fraction
             intr_m = rng.random((CANDIDATES, len(witness["intruders"]) or 1, len(intr_fields))) < fraction
             for j in range(CANDIDATES):
-                obs = _perturb(observations[picks[j]], witness, own_fields, intr_fields, own_m[j], count_m[j], intr_m[j])
-                if _valid(obs):
-                    changed = int(own_m[j].sum() + count_m[j] + intr_m[j].sum())
-                    made.append(obs)
-                    meta.append((cid, int(picks[j]), changed))
+                made.append(_perturb(observations[picks[j]], witness, own_fields, intr_fields, own_m[j], count_m[j],
+                                     intr_m[j]))
+                meta.append((cid, int(picks[j]), int(own_m[j].sum() + count_m[j] + intr_m[j].sum())))
+        # placed first, checked after: a perturbation copies field values that are each valid, so
+        # the engine places any of them, and only the few that land pay for the full check
         for obs, got, (cid, pick, changed) in zip(made, index.ids(made), meta):
+            if got != cid or len(found[cid]) >= per_cell and changed > max(v[0] for v in found[cid].values()):
+                continue
             key = json.dumps(obs, sort_keys=True)
-            if got == cid and key not in found[cid]:
+            if key not in found[cid] and _valid(obs):
                 found[cid][key] = (changed, pick, obs)
     out = []
     for cid, _ in targets:

@@ -156,6 +156,30 @@ def test_offline_table2(sft, data, tmp_path):
     assert "| Rules | rules | **100** |" in (out / "table2.md").read_text()
 
 
+def test_a_run_folder_moved_whole_still_evaluates(sft, data, tmp_path):
+    """run.json names a base built inside the run relatively, so a copied or renamed run folder
+    is the same model; a relative base that leaves the run folder is refused."""
+    import shutil
+
+    from toolkit.evaluate.models import ModelError, resolve_model
+
+    assert json.loads((sft / "run.json").read_text())["base_model"] == "base_model"
+    moved = shutil.copytree(sft, tmp_path / "elsewhere" / "renamed")
+    ref = resolve_model(str(moved))
+    assert Path(ref.base) == moved / "base_model" and Path(ref.adapter) == moved / "adapter"
+    out = tmp_path / "offline"
+    result = runner.invoke(app, ["evaluate", "offline", str(sft), f"MOVED={moved}", "--dataset", str(data),
+                                 "--split", "test", "--limit", "30", "--threads", "1", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    a, b = (r["metrics"] for r in json.loads((out / "offline.json").read_text())["rows"])
+    assert a == b
+    shutil.copytree(moved / "base_model", tmp_path / "elsewhere" / "outside")
+    info = json.loads((moved / "run.json").read_text())
+    (moved / "run.json").write_text(json.dumps({**info, "base_model": "../outside"}))
+    with pytest.raises(ModelError, match="outside the run folder"):
+        resolve_model(str(moved))
+
+
 def test_offline_generate_counts_invalid(sft, data, tmp_path):
     out = tmp_path / "gen"
     result = runner.invoke(app, ["evaluate", "offline", f"Base={sft / 'base_model'}", str(sft), "--dataset",

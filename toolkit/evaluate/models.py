@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from toolkit.files import is_inside
 from toolkit.shipped import root as shipped_root
 from toolkit.spec.manifest import RUN_MANIFEST, LoadedManifest, RuleSetup, read_manifest
 
@@ -100,8 +101,12 @@ def _from_run(run: Path, ref: ModelRef, stage: str | None) -> None:
     if not (adapter / "adapter_config.json").is_file():
         raise ModelError(f"{ref.item}: the run {run} has no saved adapter at {adapter} (training did not finish?)")
     base = str(info["base_model"])
-    inside = run / base   # a base built into the run is named relative to it (run.json)
-    ref.base, ref.adapter = (str(inside) if not Path(base).is_absolute() and inside.is_dir() else base), adapter
+    inside = run / base   # a base built into the run is named relative to it (run.json), and stays in it
+    if not Path(base).is_absolute() and inside.is_dir():
+        if not is_inside(inside, run):
+            raise ModelError(f"{ref.item}: {run}/run.json names the base model {base!r}, outside the run folder")
+        base = str(inside)
+    ref.base, ref.adapter = base, adapter
     ref.manifest = _run_manifest(run)
     rewards = _run_rewards(run)   # the run's rewards.yaml copy names its rule spec relatively: use the original
     if rewards is not None:

@@ -256,3 +256,17 @@ def test_a_failing_episode_is_retried_then_reported_and_the_shards_are_kept(buil
     assert r.exit_code == 2 and "1 of 1 episodes failed after 2 attempts" in r.output
     assert "episode 2: OSError: BlueSky crashed" in r.output and attempts == [2, 2]
     assert files_of(copy) == before
+
+
+@pytest.mark.parametrize("value", ["out/cells_eval", "123", "x # y", "a`b <img src=x>\n\n# heading", "true", "",
+                                   3, 0.25, ["test"], {"cover": "cells"}, True, None])
+def test_the_cards_command_reads_back_to_the_same_overrides(value):
+    """The card's `Built by` line quotes each --set value so that the command, run again, applies
+    the same value (a string YAML would read as a number, or cut at `#`, is written in JSON)."""
+    import shlex
+
+    from toolkit.dataset.build import _set_value
+    from toolkit.spec.source import parse_overrides
+
+    word = shlex.split(shlex.quote(f"key={_set_value(value)}"))
+    assert parse_overrides(word) == {"key": value} and "\n" not in _set_value(value)

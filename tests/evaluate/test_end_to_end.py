@@ -175,9 +175,25 @@ def test_a_run_folder_moved_whole_still_evaluates(sft, data, tmp_path):
     assert a == b
     shutil.copytree(moved / "base_model", tmp_path / "elsewhere" / "outside")
     info = json.loads((moved / "run.json").read_text())
-    (moved / "run.json").write_text(json.dumps({**info, "base_model": "../outside"}))
-    with pytest.raises(ModelError, match="outside the run folder"):
+    assert info["base_key"] == json.loads((moved / "base_model" / "tiny_build.json").read_text())["key"]
+    for tampered, says in [({"base_model": "../outside"}, "outside the run folder"),
+                           ({"base_model": "../../main/runs/x/base_model"}, "outside the run folder"),
+                           ({"adapter": "../outside"}, "outside the run folder"),
+                           ({"base_model": 5}, "base_model: expected a non-empty string")]:
+        (moved / "run.json").write_text(json.dumps({**info, **tampered}))
+        with pytest.raises(ModelError, match=says):
+            resolve_model(str(moved))
+    config = json.loads((moved / "adapter" / "adapter_config.json").read_text())   # as if the old folder were gone
+    (moved / "adapter" / "adapter_config.json").write_text(json.dumps({**config, "base_model_name_or_path": "/gone/x"}))
+    (moved / "run.json").write_text(json.dumps(info))
+    assert Path(resolve_model(str(moved)).base) == moved / "base_model"   # the build key vouches for it
+    (moved / "run.json").write_text(json.dumps({**info, "base_key": "another build"}))
+    with pytest.raises(ModelError, match="was trained on the base model"):
         resolve_model(str(moved))
+    for text, says in [("[]", "expected a JSON object"), ("{nope", "not a readable JSON file")]:
+        (moved / "run.json").write_text(text)
+        with pytest.raises(ModelError, match=says):
+            resolve_model(str(moved))
 
 
 def test_offline_generate_counts_invalid(sft, data, tmp_path):

@@ -200,3 +200,20 @@ def test_a_hostile_count_column_is_one_line_before_any_model_loads(tmp_path, cou
     where = "0" if isinstance(count, float) else "1"   # a float column: its first value is already no count
     assert result.output.startswith(f"error: {tmp_path / 'd'}: validation[{where}].count: expected a whole number")
     assert result.output.count("\n") == 1
+    limited = CliRunner().invoke(app, ["evaluate", "offline", "rules", "--dataset", str(tmp_path / "d"),
+                                       "--split", "validation", "--limit", "2"])
+    assert limited.output == result.output   # the whole split is checked, not the --limit sample
+
+
+def test_an_empty_or_damaged_dataset_is_one_line(tmp_path):
+    import datasets
+    from typer.testing import CliRunner
+
+    from toolkit.cli import app
+
+    rows = {"prompt": [[{"role": "user", "content": "p"}]], "action": ["hold"], "observation": ["{}"]}
+    ds = datasets.Dataset.from_dict(rows)
+    datasets.DatasetDict({"validation": ds.select([]), "train": ds}).save_to_disk(str(tmp_path / "d"))
+    result = CliRunner().invoke(app, ["evaluate", "offline", "rules", "--dataset", str(tmp_path / "d"),
+                                      "--split", "validation"])
+    assert result.exit_code == 2 and result.output.startswith("error: ") and result.output.count("\n") == 1

@@ -67,8 +67,9 @@ def offline(models: list[str] = typer.Argument(..., help=MODELS_HELP),
             split: Optional[str] = typer.Option(None, help="split to score [default: test]"),
             decoder: Optional[str] = typer.Option(None, help="score (constrained) | generate (greedy, 10 tokens) "
                                                              "[default: score]"),
-            limit: Optional[int] = typer.Option(None, min=1, help="a seeded stratified sample of N samples (every "
-                                                                   "label present) instead of the whole split"),
+            limit: Optional[int] = typer.Option(None, min=1, help="a seeded stratified sample of N rows (every "
+                                                                   "label present; a deduplicated row weighs its count) "
+                                                                   "instead of the whole split"),
             seed: int = typer.Option(0, min=0, max=2**63 - 1, help="draws the --limit sample"),
             batch_size: Optional[int] = typer.Option(None, min=1, max=4096,
                                                      help="prompts per forward pass [default: 32]"),

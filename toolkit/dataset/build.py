@@ -14,12 +14,15 @@ from __future__ import annotations
 
 import functools
 import json
+import re
 import shlex
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import yaml
 
 from toolkit.dataset.assemble import SPLITS, Inputs, label_and_render, publish, split_of_episodes
 from toolkit.dataset.coverage import coverage
@@ -50,6 +53,15 @@ class BuildResult:
     timing: dict[str, float] = field(default_factory=dict)
 
 
+def _set_value(value: Any) -> str:
+    """An override's value as --set reads it back to the same value: a plain word as it is,
+    anything else (numbers, lists, text that YAML would read as another type or cut at `#`) in
+    JSON, which is YAML flow syntax."""
+    if isinstance(value, str) and re.fullmatch(r"[A-Za-z_][\w./-]*", value) and yaml.safe_load(value) == value:
+        return value
+    return json.dumps(value)
+
+
 class Plan:
     """The resolved inputs of a build, loaded and checked before anything runs."""
 
@@ -58,9 +70,9 @@ class Plan:
         from toolkit.sim import load_scenario
 
         self.loaded: LoadedDatasetSpec = load_dataset_spec(spec_path, overrides)
-        self.command = " ".join(["toolkit build-dataset", shlex.quote(str(self.loaded.file)), *(
-            f"--set {shlex.quote(f'{k}={v if isinstance(v, str) else json.dumps(v)}')}"
-            for k, v in (overrides or {}).items())])   # what the card says built it: the --set included
+        self.command = " ".join(["toolkit build-dataset", shlex.quote(json.dumps(str(self.loaded.file))[1:-1]), *(
+            f"--set {shlex.quote(f'{k}={_set_value(v)}')}" for k, v in (overrides or {}).items())])
+        # what the card says built it, one line, --set included: run again, it builds the same
         s = self.loaded.spec
         self.out = Path(out or s.output.dir)
         self.workers = workers or s.workers or default_workers()

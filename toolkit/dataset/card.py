@@ -75,9 +75,10 @@ def card_text(manifest: dict[str, Any], command: str) -> str:
     recorded = "every decision step" if every == 1 else f"one decision step in {every} (`record.every`)"
     parts = [
         f"# {manifest['name']}\n",
-        f"Built by `{command}`: BlueSky episodes flown by the rule policy, every "
-        f"recorded ownship at {recorded}, labelled by the compiled rule engine and rendered "
-        "with the declared descriptors and templates. Load with `datasets.load_from_disk(<this folder>)`.\n",
+        f"BlueSky episodes flown by the rule policy, every recorded ownship at {recorded}, labelled "
+        "by the compiled rule engine and rendered with the declared descriptors and templates. Load "
+        "with `datasets.load_from_disk(<this folder>)`. Built by:\n",
+        f"```bash\n{' '.join(command.splitlines())}\n```\n",
         "## Splits and labels\n",
         _table(["split", "episodes", "samples", *actions],
                [[s, stats[s]["episodes"], stats[s]["samples"], *[stats[s]["actions"].get(a, 0) for a in actions]]

@@ -58,6 +58,7 @@ class ModelRef:
     rules: Path | None = None          # rule spec (kind rules); None: the dataset's own rules
     rewards: Path = DEFAULT_REWARDS    # reward spec whose parser reads generations
     notes: list[str] = field(default_factory=list)
+    base_key_matches: bool = False     # a run's own tiny base, the very build it trained (run.json base_key)
 
     def describe(self) -> str:
         if self.kind == "rules":
@@ -66,7 +67,19 @@ class ModelRef:
 
 
 def _read_json(path: Path) -> dict | None:
-    return json.loads(path.read_text()) if path.is_file() else None
+    """A JSON object from a run or model folder (hostile input: at most 1 MiB, an object), or None
+    when the file is absent; anything else is a one-line ModelError naming the file."""
+    if not path.is_file():
+        return None
+    try:
+        if path.stat().st_size > 1 << 20:
+            raise ValueError("larger than 1 MiB")
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, OSError, RecursionError) as exc:
+        raise ModelError(f"{path}: not a readable JSON file ({' '.join(str(exc).split())})") from None
+    if not isinstance(data, dict):
+        raise ModelError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
 
 
 def _looks_like_path(text: str) -> bool:
@@ -97,15 +110,22 @@ def _from_run(run: Path, ref: ModelRef, stage: str | None) -> None:
     if info is None:
         raise ModelError(f"{ref.item}: {run} holds no run.json: not a finished training run "
                          f"(train it first with `toolkit train ...`)")
-    adapter = run / (info.get("adapter") or "adapter")
+    for key in ("adapter", "base_model"):
+        if not isinstance(info.get(key, "adapter"), str) or not info.get(key, "adapter"):
+            raise ModelError(f"{run / 'run.json'}: {key}: expected a non-empty string, got {info.get(key)!r}")
+    adapter = run / info.get("adapter", "adapter")
+    if not is_inside(adapter, run):
+        raise ModelError(f"{run / 'run.json'}: adapter: {info['adapter']!r} lies outside the run folder")
     if not (adapter / "adapter_config.json").is_file():
         raise ModelError(f"{ref.item}: the run {run} has no saved adapter at {adapter} (training did not finish?)")
-    base = str(info["base_model"])
-    inside = run / base   # a base built into the run is named relative to it (run.json), and stays in it
-    if not Path(base).is_absolute() and inside.is_dir():
-        if not is_inside(inside, run):
-            raise ModelError(f"{ref.item}: {run}/run.json names the base model {base!r}, outside the run folder")
-        base = str(inside)
+    base = info["base_model"]
+    if not Path(base).is_absolute():   # a base built into the run is named relative to it, and stays in it
+        if ".." in Path(base).parts or ((run / base).exists() and not is_inside(run / base, run)):
+            raise ModelError(f"{run / 'run.json'}: base_model: {base!r} lies outside the run folder")
+        if (run / base).is_dir():
+            base = str(run / base)
+            key = (_read_json(Path(base) / "tiny_build.json") or {}).get("key")
+            ref.base_key_matches = key is not None and key == info.get("base_key")
     ref.base, ref.adapter = base, adapter
     ref.manifest = _run_manifest(run)
     rewards = _run_rewards(run)   # the run's rewards.yaml copy names its rule spec relatively: use the original
@@ -152,10 +172,7 @@ def check_adapter_base(adapter: Path, base: str) -> None:
     if cfg is None:
         raise ModelError(f"{adapter} is not a LoRA adapter folder (no adapter_config.json)")
     trained_on = cfg.get("base_model_name_or_path")
-    moved = (trained_on and not Path(os.path.expanduser(str(trained_on))).exists()
-             and Path(base).parent.resolve() == Path(adapter).parent.resolve()
-             and (Path(base) / "tiny_build.json").is_file())   # a run folder, its base built inside, moved whole
-    if trained_on and not moved and not _same_base(str(trained_on), str(base)):
+    if trained_on and not _same_base(str(trained_on), str(base)):
         raise ModelError(f"the adapter {adapter} was trained on the base model {trained_on!r}, not on {base!r} "
                          f"(adapter_config.json base_model_name_or_path); give its own base")
 
@@ -231,7 +248,8 @@ def resolve_model(item: str, base_dir: Path | None = None) -> ModelRef:
         ref.label = label or ap.parent.name.upper()
     _check_base(ref)
     if ref.adapter is not None:
-        check_adapter_base(ref.adapter, ref.base)
+        if not ref.base_key_matches:   # a run moved whole: its adapter names the base's old path
+            check_adapter_base(ref.adapter, ref.base)
     return ref
 
 

@@ -44,7 +44,11 @@ def load_split(dataset: Path, split: str, limit: int | None, seed: int = 0):
     dataset = Path(dataset)
     if not (dataset / "dataset_dict.json").is_file():
         raise ModelError(f"no saved DatasetDict at {dataset} (build it with `toolkit build-dataset`)")
-    dd = datasets.load_from_disk(str(dataset))
+    try:
+        dd = datasets.load_from_disk(str(dataset))
+    except (IndexError, KeyError, ValueError, OSError, TypeError) as exc:   # a damaged or hand-made folder
+        raise ModelError(f"{dataset}: not a loadable dataset ({type(exc).__name__}: {' '.join(str(exc).split())})") \
+            from None
     if split not in dd:
         raise ModelError(f"split {split!r} is not in the dataset {dataset} (has {', '.join(sorted(dd))})")
     ds = dd[split]
@@ -53,6 +57,7 @@ def load_split(dataset: Path, split: str, limit: int | None, seed: int = 0):
         raise ModelError(f"the dataset {dataset} lacks the column(s) {', '.join(sorted(need))}")
     if limit is not None and limit < 1:
         raise ModelError(f"--limit must be at least 1 (got {limit})")
+    row_weights(ds, split, dataset)   # the whole split's weights, before a sample is drawn
     if limit is not None and limit < len(ds):
         try:
             ds = ds.select(stratified_indices(ds["action"], limit, seed))
@@ -60,7 +65,6 @@ def load_split(dataset: Path, split: str, limit: int | None, seed: int = 0):
             raise ModelError(str(exc)) from None
     if len(ds) == 0:
         raise ModelError(f"the {split} split of {dataset} is empty")
-    row_weights(ds, split, dataset)   # a deduplicated split's weights, checked before any model loads
     return ds
 
 

@@ -50,7 +50,7 @@ class EvaluationSpec(_Strict):
     split: str = "test"
     decoder: Literal["score", "generate"] = "score"
     limit: int | None = Field(None, gt=0, le=MAX_SAMPLES,
-                              description="offline: a seeded stratified sample of N samples of the split")
+                              description="offline: a seeded stratified sample of N rows of the split (a deduplicated row weighs its count)")
     batch_size: int = Field(32, gt=0, le=4096)
     scenarios: list[str] = Field(default_factory=lambda: ["A", "B", "C"], min_length=1)
     scenario_overrides: OverrideMap = Field(default_factory=dict, description="--set keys of the scenario, "

@@ -104,9 +104,12 @@ def parse(text: str, scope: Scope, want: str | None = None) -> Expr:
     except (RecursionError, MemoryError, ValueError) as exc:  # the parser's own limits
         raise ExprError(f"expression too deeply nested or too large ({type(exc).__name__})", text[:200]) from None
     _check_size(tree, text)
-    tree = _NextSpeed(scope, text).expand(tree)
-    checker = _Checker(scope, text)
-    typ = checker.type_of(tree, {})
+    try:
+        tree = _NextSpeed(scope, text).expand(tree)
+        checker = _Checker(scope, text)
+        typ = checker.type_of(tree, {})
+    except RecursionError:   # a long flat chain (1+1+...+1) nests as deep as it is long
+        raise ExprError("expression too deeply nested", text[:200]) from None
     if want and typ != want:
         raise ExprError(f"expected a {want} expression, got a {typ}", text)
     return Expr(text, tree, typ, checker.names)

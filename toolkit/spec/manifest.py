@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -186,10 +187,10 @@ def row_weights(rows, split: str, folder: str | os.PathLike) -> list[int] | None
         return None
     counts = list(rows["count"])
     for i, c in enumerate(counts):
-        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= MAX_COUNT:
+        if isinstance(c, bool) or not isinstance(c, numbers.Integral) or not 1 <= c <= MAX_COUNT:
             raise SpecError(f"expected a whole number of samples in 1..{MAX_COUNT:,}, got {c!r}", folder, None,
                             f"{split}[{i}].count")
-    return counts
+    return [int(c) for c in counts]
 
 
 def rule_setup(path: str | os.PathLike, parameters: dict[str, Any], seed: int) -> RuleSetup:

@@ -7,6 +7,7 @@ line in the message.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import sys
@@ -242,10 +243,13 @@ def save_inputs(loaded: LoadedExperiment, config, source: str, manifest: LoadedM
         else:
             shutil.copyfile(path, out / name)
     inside = Path(source).resolve().is_relative_to(out.resolve()) if Path(source).is_dir() else False
+    tiny = Path(source) / TINY_BUILD.name
     write_json(out / "run.json", {"stage": loaded.exp.stage, "experiment": str(Path(loaded.file).resolve()),
                                   # a base built into the run (the tiny model) is named relative to it,
-                                  # so the run folder can be moved or copied whole
+                                  # with its build key, so the run folder can be moved or copied whole
                                   "base_model": os.path.relpath(source, out) if inside else source,
+                                  "base_key": json.loads(tiny.read_text()).get("key") if inside and tiny.is_file()
+                                  else None,
                                   "adapter": "adapter", "dataset": str(data),
                                   "versions": versions()})
 

@@ -37,6 +37,21 @@ def built(tmp_path_factory):
     return out, result
 
 
+@pytest.fixture(scope="module")
+def natural(built, tmp_path_factory) -> Path:
+    """The same simulation assembled without the default's sampling: the reference of the tests
+    that compare rows one by one, or that exercise the simulation itself (resume, executors)."""
+    import shutil
+
+    out, _ = built
+    plain = tmp_path_factory.mktemp("natural") / "natural"
+    plain.mkdir()
+    shutil.copytree(out / "shards", plain / "shards")
+    shutil.copy(out / "simulation.lock.json", plain)
+    build(NATURAL, SMALL, plain, workers=1, progress=False)
+    return plain
+
+
 def test_rows_labels_prompts_and_splits(built):
     out, result = built
     dd = load_from_disk(str(out))
@@ -82,18 +97,16 @@ def test_rebuild_is_byte_identical_and_parallel_equal(built, tmp_path):
     assert [k for k in a if a[k] != b[k]] == []
 
 
-def test_threshold_change_changes_prompts_and_nothing_else(built, tmp_path):
+def test_threshold_change_changes_prompts_and_nothing_else(built, natural, tmp_path):
     out, _ = built
     # the shards are the same simulation: reuse them, only labels/prompts are re-derived; row by
     # row, so the natural mix (the default's dedup and balance regroup rows by their prompts)
-    plain, other = tmp_path / "plain", tmp_path / "other"
-    for folder in (plain, other):
-        folder.mkdir()
-        for name in ("shards", "simulation.lock.json"):
-            src = out / name
-            (folder / name).symlink_to(src, target_is_directory=src.is_dir())
-    build(NATURAL, SMALL, plain, workers=1, progress=False)
-    base = load_from_disk(str(plain))["train"]
+    other = tmp_path / "other"
+    other.mkdir()
+    for name in ("shards", "simulation.lock.json"):
+        src = out / name
+        (other / name).symlink_to(src, target_is_directory=src.is_dir())
+    base = load_from_disk(str(natural))["train"]
     # the "unsafe"/"safe" intruder-distance edge (safe_distance_m = 400) moved down to 250 m: the
     # prompts no longer determine the labels, refused before simulating unless allowed
     moved = {**SMALL, "descriptor_overrides.intruder_distance.edges[1]": 250}
@@ -173,10 +186,10 @@ def test_failing_rule_spec_fails_before_simulating(tmp_path):
         build(SPEC, {"rules": str(bad)}, tmp_path / "o", workers=1, progress=False)
 
 
-def test_killed_build_resumes_to_the_same_result(built, tmp_path):
-    out, _ = built
+def test_killed_build_resumes_to_the_same_result(natural, tmp_path):
+    out = natural   # the simulation is what resumes: assembled without sampling, to keep it quick
     resumed = tmp_path / "resumed"
-    cmd = [sys.executable, "-m", "toolkit.cli", "build-dataset", str(SPEC), "--out", str(resumed),
+    cmd = [sys.executable, "-m", "toolkit.cli", "build-dataset", str(NATURAL), "--out", str(resumed),
            "--set", "episodes=3", "--workers", "1", "--quiet"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
@@ -187,18 +200,18 @@ def test_killed_build_resumes_to_the_same_result(built, tmp_path):
     proc.wait()
     shards = list((resumed / "shards").glob("episode-*.json"))
     assert 1 <= len(shards) < 3 and not (resumed / "dataset_dict.json").exists()
-    result = build(SPEC, SMALL, resumed, workers=1, progress=False)
+    result = build(NATURAL, SMALL, resumed, workers=1, progress=False)
     assert result.reused == len(shards) and result.simulated == 3 - len(shards)
     a, b = files_of(out), files_of(resumed)
     assert [k for k in a if a[k] != b.get(k)] == []
 
 
-def test_ray_executor_gives_the_same_bytes(built, tmp_path):
+def test_ray_executor_gives_the_same_bytes(natural, tmp_path):
     import ray
-    out, _ = built
+    out = natural   # the executor runs the simulation: assembled without sampling, to keep it quick
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        build(SPEC, SMALL, tmp_path / "ray", progress=False, executor="ray")
+        build(NATURAL, SMALL, tmp_path / "ray", progress=False, executor="ray")
     finally:
         ray.shutdown()
     a, b = files_of(out), files_of(tmp_path / "ray")

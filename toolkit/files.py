@@ -55,6 +55,20 @@ def write_atomic(path: str | os.PathLike, data: str | bytes) -> None:
         raise
 
 
+def write_figure(fig, path: str | os.PathLike, dpi: int = 120) -> None:
+    """A matplotlib figure written atomically (rendered in memory, then write_atomic) in the
+    format its file name says when matplotlib knows it (x.svg, x.pdf), else png, and closed."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    suffix = Path(path).suffix.lstrip(".").lower()
+    buf = io.BytesIO()
+    fig.savefig(buf, format=suffix if suffix in fig.canvas.get_supported_filetypes() else "png", dpi=dpi)
+    plt.close(fig)
+    write_atomic(path, buf.getvalue())
+
+
 def write_json(path: str | os.PathLike, obj: Any) -> None:
     write_atomic(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
 

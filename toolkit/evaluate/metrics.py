@@ -13,7 +13,7 @@ import io
 import math
 from typing import Any, Iterable, Sequence
 
-from toolkit.files import write_atomic
+from toolkit.files import write_figure
 
 INVALID = "invalid"
 
@@ -165,10 +165,7 @@ def plot_confusions(rows: list[dict], path) -> None:
         ax.set_ylabel("label")
         ax.set_title(f"{r['label']} ({r['decoder']}): acc {100 * r['metrics']['accuracy']:.0f}%", fontsize=9)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    write_atomic(path, buf.getvalue())
+    write_figure(fig, path)
 
 
 # -- Table 3 -------------------------------------------------------------------------------

@@ -38,7 +38,8 @@ class OfflineResult:
 
 
 def load_split(dataset: Path, split: str, limit: int | None, seed: int = 0):
-    """The split, or a seeded stratified sample of `limit` rows of it (every label present)."""
+    """The split, or a seeded stratified sample of `limit` rows of it (every label present), and
+    the samples each row stands for (its checked `count`; None when the split has no counts)."""
     import datasets
 
     dataset = Path(dataset)
@@ -57,15 +58,17 @@ def load_split(dataset: Path, split: str, limit: int | None, seed: int = 0):
         raise ModelError(f"the dataset {dataset} lacks the column(s) {', '.join(sorted(need))}")
     if limit is not None and limit < 1:
         raise ModelError(f"--limit must be at least 1 (got {limit})")
-    row_weights(ds, split, dataset)   # the whole split's weights, before a sample is drawn
+    weights = row_weights(ds, split, dataset)   # the whole split's, checked before a sample is drawn
     if limit is not None and limit < len(ds):
         try:
-            ds = ds.select(stratified_indices(ds["action"], limit, seed))
+            picked = stratified_indices(ds["action"], limit, seed)
         except ValueError as exc:
             raise ModelError(str(exc)) from None
+        ds = ds.select(picked)
+        weights = None if weights is None else [weights[i] for i in picked]
     if len(ds) == 0:
         raise ModelError(f"the {split} split of {dataset} is empty")
-    return ds
+    return ds, weights
 
 
 def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test", decoder: str = "score",
@@ -76,7 +79,7 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
     warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
     if decoder not in DECODERS:
         raise ModelError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}")
-    ds = load_split(dataset, split, limit, seed)  # every check before any model loads
+    ds, weights = load_split(dataset, split, limit, seed)  # every check before any model loads
     manifest = read_manifest(dataset)
     data_setup = prompt_setup(manifest)
     data_hashes = manifest.manifest.hashes.files
@@ -88,7 +91,6 @@ def evaluate_offline(models: list[ModelRef], dataset: Path, split: str = "test",
             warn(f"{ref.label} was trained on other prompt files than {dataset} was rendered with "
                  f"({', '.join(diff)} differ): its answers are to prompts it never saw the like of")
     labels = list(ds["action"])
-    weights = row_weights(ds, split, dataset)   # deduplicated: each row stands for `count` samples
     samples = sum(weights) if weights is not None else len(labels)
     distinct = DISTINCT.format(rows=len(labels)) if samples != len(labels) else ""
     actions = _vocabulary(models, data_setup)

@@ -15,7 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from toolkit.files import write_atomic
+from toolkit.files import write_figure
 
 
 def stratified_indices(labels: Sequence[str], limit: int, seed: int = 0) -> list[int]:
@@ -114,10 +114,7 @@ def plot_per_rule(by_rule: dict[str, dict[str, dict]], caption: str, path) -> No
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))   # beside the bars, never on one
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    write_atomic(path, buf.getvalue())
+    write_figure(fig, path)
 
 
 class RuleShadow:

@@ -9,11 +9,9 @@ one with the most drones in the air (the first such), so a snapshot shows the tr
 
 from __future__ import annotations
 
-import io
 import math
-from pathlib import Path
 
-from toolkit.files import write_atomic
+from toolkit.files import write_figure
 from toolkit.sim.episode import EpisodeResult
 from toolkit.spec.scenario import Scenario
 
@@ -94,10 +92,7 @@ def plot_episode(result: EpisodeResult, scenario: Scenario, path, order: list[st
                           f"{len(result.nmacs)} NMACs in the episode", fontsize=10)
     ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format=Path(path).suffix.lstrip(".").lower() or "png", dpi=110)   # --plot x.svg: an SVG
-    plt.close(fig)
-    write_atomic(path, buf.getvalue())
+    write_figure(fig, path, dpi=110)   # --plot x.svg: an SVG
     return at
 
 

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import io
 import json
 import os
 from pathlib import Path
 from typing import Sequence
 
-from toolkit.files import write_atomic
+from toolkit.files import write_figure
 from toolkit.spec.source import SpecError, read_yaml
 
 
@@ -98,10 +97,7 @@ def plot_training(runs: Sequence[str | os.PathLike], out: str | os.PathLike | No
     fig.tight_layout()
     first = loaded[0][0]
     out = Path(out) if out else (first if first.is_dir() else first.parent) / "training_curves.png"
-    buf = io.BytesIO()
-    fig.savefig(buf, dpi=120, format="png")
-    plt.close(fig)
-    write_atomic(out, buf.getvalue())
+    write_figure(fig, out)
     return out
 
 

@@ -84,7 +84,8 @@ class Coverage(_Strict):
 
 
 class DatasetSpec(_Strict):
-    name: str
+    name: str = Field(min_length=1, max_length=200, pattern=r"^[^\r\n]+$",
+                      description="one line: the dataset card's title")
     description: str = ""
     scenario: str
     episodes: int = Field(ge=1, le=MAX_EPISODES, description=f"1..{MAX_EPISODES}")
